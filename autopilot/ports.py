@@ -1,0 +1,43 @@
+"""The fleet's UDP ports on loopback (shared/CONTRACT.md, "MAVLink endpoints").
+
+Everything shifts by ``port_base`` so several fleets run side by side on one machine. Ports
+the contract fixes: the ground-station output 14550 and each vessel's ground-station port
+14560 + sysid. Ports the project chose: the simulator's HIL endpoint 14500 and each vessel's
+peer port 15000 + sysid (peers are the other vessels of the formation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+HOST = "127.0.0.1"
+GCS_OUTPUT_PORT = 14550
+VESSEL_GCS_PORT_BASE = 14560
+SIM_HIL_PORT = 14500
+VESSEL_PEER_PORT_BASE = 15000
+
+
+@dataclass(frozen=True, kw_only=True)
+class FleetPorts:
+    """All the ports of one fleet, shifted by ``port_base``."""
+
+    port_base: int = 0
+    host: str = HOST
+
+    @property
+    def gcs_output(self) -> int:
+        """Where every vessel streams for a ground station (QGC, MAVProxy, fleetpilot gcs)."""
+        return GCS_OUTPUT_PORT + self.port_base
+
+    @property
+    def sim_hil(self) -> int:
+        """The simulator's HIL endpoint, to which every autopilot sends."""
+        return SIM_HIL_PORT + self.port_base
+
+    def vessel_gcs(self, sysid: int) -> int:
+        """The vessel's ground-station / API port; it answers whoever sends to it."""
+        return VESSEL_GCS_PORT_BASE + self.port_base + sysid
+
+    def vessel_peer(self, sysid: int) -> int:
+        """The vessel's peer port: other vessels send their state here."""
+        return VESSEL_PEER_PORT_BASE + self.port_base + sysid
