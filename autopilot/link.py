@@ -1,0 +1,231 @@
+"""MAVLink 2 over UDP on asyncio: pymavlink's codec on an asyncio datagram endpoint.
+
+Every process of the fleet (vessel autopilots, the simulator, the ground station) talks through
+:class:`MavEndpoint`: ``datagram_received`` feeds pymavlink's ``parse_buffer`` and hands each
+decoded message to a callback; nothing blocks the event loop (no ``mavutil`` ``recv_match``).
+A datagram that is not valid MAVLink is counted and dropped, never raised. UDP keeps message
+boundaries, so the parser is reset after every datagram: a truncated frame cannot poison the
+next one.
+
+Sending encodes with the endpoint's own sysid/compid and sequence number (MAVLink 2, common
+dialect). An optional :class:`TlogWriter` records every message in and out in the ``.tlog``
+format that pymavlink's ``mavlogdump.py``, MAVExplorer and QGroundControl read: an 8-byte
+big-endian timestamp in microseconds since the Unix epoch, then the raw frame.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO
+
+from pymavlink.dialects.v20 import common as mavlink
+
+Address = tuple[str, int]
+MessageHandler = Callable[[mavlink.MAVLink_message, Address], None]
+
+_HEADER_LEN_V1 = 6
+
+
+class TlogWriter:
+    """Append MAVLink frames to a ``.tlog`` file (timestamp, then the frame)."""
+
+    def __init__(self, path: Path, *, clock_us: Callable[[], int] | None = None) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._file: BinaryIO | None = open(path, "ab")
+        self._clock_us = clock_us or (lambda: int(time.time() * 1e6))
+
+    def write(self, frame: bytes) -> None:
+        if self._file is not None:
+            self._file.write(struct.pack(">Q", self._clock_us()) + frame)
+
+    def flush(self) -> None:
+        if self._file is not None:
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+@dataclass(kw_only=True)
+class LinkStats:
+    """Counters of one endpoint; ``invalid_datagrams`` counts what was not valid MAVLink."""
+
+    datagrams_in: int = 0
+    messages_in: int = 0
+    invalid_datagrams: int = 0
+    messages_out: int = 0
+    send_errors: int = 0
+    by_type_in: dict[str, int] = field(default_factory=dict)
+
+
+class MavEndpoint(asyncio.DatagramProtocol):
+    """One UDP socket speaking MAVLink 2; open with :meth:`open`.
+
+    ``on_message(msg, addr)`` is called in the event loop for each decoded message. A handler
+    that raises is a bug in this program, not bad input: the exception goes to the event loop's
+    exception handler (logged with its traceback; a process may install one that shuts down),
+    never silently swallowed.
+    """
+
+    def __init__(
+        self,
+        *,
+        sysid: int,
+        compid: int,
+        on_message: MessageHandler | None,
+        default_remote: Address | None,
+        tlog: TlogWriter | None,
+        name: str,
+    ) -> None:
+        self.name = name
+        self.sysid = sysid
+        self.compid = compid
+        self.default_remote = default_remote
+        self.last_remote: Address | None = None
+        self.stats = LinkStats()
+        self._on_message = on_message
+        self._tlog = tlog
+        self._transport: asyncio.DatagramTransport | None = None
+        self._closed = asyncio.get_running_loop().create_future()
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+
+    # -- life cycle ---------------------------------------------------------------------------
+    @classmethod
+    async def open(
+        cls,
+        *,
+        sysid: int,
+        compid: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+        local_addr: Address | None = None,
+        remote_addr: Address | None = None,
+        on_message: MessageHandler | None = None,
+        tlog: TlogWriter | None = None,
+        name: str = "link",
+    ) -> "MavEndpoint":
+        """Bind ``local_addr`` (or an ephemeral loopback port) and return the endpoint.
+
+        ``remote_addr`` is where :meth:`send` goes when no address is given; without it, a
+        reply goes to whoever sent last."""
+        loop = asyncio.get_running_loop()
+        _, protocol = await loop.create_datagram_endpoint(
+            lambda: cls(sysid=sysid, compid=compid, on_message=on_message,
+                        default_remote=remote_addr, tlog=tlog, name=name),
+            local_addr=local_addr or ("127.0.0.1", 0),
+        )
+        return protocol
+
+    @property
+    def local_addr(self) -> Address:
+        assert self._transport is not None
+        return self._transport.get_extra_info("sockname")[:2]
+
+    def set_handler(self, on_message: MessageHandler | None) -> None:
+        self._on_message = on_message
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+
+    async def wait_closed(self) -> None:
+        await self._closed
+
+    async def __aenter__(self) -> "MavEndpoint":
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+        await self.wait_closed()
+
+    # -- asyncio.DatagramProtocol -------------------------------------------------------------
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self._transport = transport  # type: ignore[assignment]
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._transport = None
+        if not self._closed.done():
+            self._closed.set_result(None)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable from a peer that is not up yet: expected on loopback, counted.
+        self.stats.send_errors += 1
+
+    def datagram_received(self, data: bytes, addr: Address) -> None:
+        self.stats.datagrams_in += 1
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises a few non-MAVError types on hostile input
+            msgs = None
+        finally:
+            self._reset_parser()
+        if msgs is None:
+            self.stats.invalid_datagrams += 1
+            return
+        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        if len(good) != len(msgs) or not msgs:
+            self.stats.invalid_datagrams += 1
+        if not good:
+            return
+        self.last_remote = addr
+        for msg in good:
+            self.stats.messages_in += 1
+            mtype = msg.get_type()
+            self.stats.by_type_in[mtype] = self.stats.by_type_in.get(mtype, 0) + 1
+            if self._tlog is not None:
+                self._tlog.write(bytes(msg.get_msgbuf()))
+            if self._on_message is not None:
+                self._on_message(msg, addr)
+
+    def _reset_parser(self) -> None:
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = _HEADER_LEN_V1 + 2
+        self.mav.have_prefix_error = False
+
+    # -- sending ------------------------------------------------------------------------------
+    def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
+        """Encode ``msg`` (an ``mavlink.MAVLink_*_message``) and send it to ``addr``, else the
+        default remote, else whoever sent last. Without a destination nothing is sent."""
+        dest = addr or self.default_remote or self.last_remote
+        frame = msg.pack(self.mav)
+        if dest is None or self._transport is None:
+            return
+        self._transport.sendto(frame, dest)
+        self.stats.messages_out += 1
+        if self._tlog is not None:
+            self._tlog.write(frame)
+
+    def send_to_all(self, msg: mavlink.MAVLink_message, addrs: list[Address]) -> None:
+        """Encode once (one sequence number, as a broadcast) and send to every address."""
+        if self._transport is None or not addrs:
+            return
+        frame = msg.pack(self.mav)
+        for dest in addrs:
+            self._transport.sendto(frame, dest)
+        self.stats.messages_out += len(addrs)
+        if self._tlog is not None:
+            self._tlog.write(frame)
+
+
+def parse_udp_url(url: str) -> tuple[str, Address]:
+    """A pymavlink-style URL (``udpin:0.0.0.0:14550``, ``udpout:127.0.0.1:14561``,
+    ``udp:HOST:PORT`` = udpin) to (mode, (host, port)); raises ValueError with a one-line
+    message on anything else."""
+    try:
+        scheme, host, port_s = url.split(":")
+        port = int(port_s)
+    except ValueError:
+        raise ValueError(f"{url!r} is not a MAVLink UDP URL such as udpin:0.0.0.0:14550 "
+                         "or udpout:127.0.0.1:14561") from None
+    scheme = {"udp": "udpin"}.get(scheme, scheme)
+    if scheme not in ("udpin", "udpout") or not 0 < port < 65536:
+        raise ValueError(f"{url!r}: use udpin:HOST:PORT or udpout:HOST:PORT with a port in 1-65535")
+    return scheme, (host, port)

@@ -1,0 +1,72 @@
+"""The MAVLink-over-asyncio-UDP endpoint: round trip, garbage, tlog format."""
+
+from __future__ import annotations
+
+import asyncio
+import struct
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.link import MavEndpoint, TlogWriter, parse_udp_url
+
+
+def _heartbeat(ep: MavEndpoint) -> mavlink.MAVLink_message:
+    return ep.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 0)
+
+
+async def _exchange(tmp_path):
+    got: list[tuple[str, int]] = []
+    a = await MavEndpoint.open(sysid=1, name="a", tlog=TlogWriter(tmp_path / "a.tlog"))
+    b = await MavEndpoint.open(sysid=200, compid=190, on_message=lambda m, addr: got.append(
+        (m.get_type(), m.get_srcSystem())))
+    raw = await asyncio.get_running_loop().create_datagram_endpoint(asyncio.DatagramProtocol, remote_addr=b.local_addr)
+    raw[0].sendto(b"\xfd\x09garbage-not-mavlink")
+    bad_crc = bytearray(_heartbeat(a).pack(mavlink.MAVLink(None, srcSystem=9)))
+    bad_crc[-1] ^= 0xFF
+    raw[0].sendto(bytes(bad_crc))
+    raw[0].sendto(bytes(range(256)))
+    a.send(_heartbeat(a), b.local_addr)
+    for _ in range(100):
+        if got:
+            break
+        await asyncio.sleep(0.01)
+    await asyncio.sleep(0.05)
+    raw[0].close()
+    stats = b.stats
+    a.close(); b.close()
+    await a.wait_closed(); await b.wait_closed()
+    a._tlog.close()
+    return got, stats
+
+
+def test_round_trip_and_garbage_counted(tmp_path):
+    got, stats = asyncio.run(_exchange(tmp_path))
+    assert got == [("HEARTBEAT", 1)]
+    assert stats.invalid_datagrams == 3
+    assert stats.messages_in == 1
+
+
+def test_tlog_is_timestamp_then_frame(tmp_path):
+    asyncio.run(_exchange(tmp_path))
+    data = (tmp_path / "a.tlog").read_bytes()
+    (stamp_us,) = struct.unpack(">Q", data[:8])
+    assert stamp_us > 1.6e15  # microseconds since the epoch
+    parser = mavlink.MAVLink(None)
+    msgs = parser.parse_buffer(data[8:])
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT"]
+
+
+@pytest.mark.parametrize("url, expected", [
+    ("udpin:0.0.0.0:14550", ("udpin", ("0.0.0.0", 14550))),
+    ("udpout:127.0.0.1:14561", ("udpout", ("127.0.0.1", 14561))),
+    ("udp:127.0.0.1:14550", ("udpin", ("127.0.0.1", 14550))),
+])
+def test_parse_udp_url(url, expected):
+    assert parse_udp_url(url) == expected
+
+
+@pytest.mark.parametrize("url", ["tcp:1.2.3.4:5", "udpin:host", "udpout:127.0.0.1:0", "nonsense"])
+def test_parse_udp_url_rejects(url):
+    with pytest.raises(ValueError, match="udpin"):
+        parse_udp_url(url)
