@@ -1,21 +1,30 @@
-"""The formation's geometry: each follower's slot in the leader's frame (paper sec. III, the
-expected relative positions eta of eq. 22), rotated with the leader's course.
+"""The formation: each follower's slot in the leader's frame (paper sec. III, the expected
+relative positions eta of eq. 22), rotated with the leader's course, and the consensus law
+that drives every follower to its slot (paper eq. 19-23).
 
 Leader frame: ``forward`` along the leader's course, ``starboard`` to its right. A V with
 ``wing_angle_deg`` between its wings puts each wing at half that angle off the leader's wake.
 Followers take places by sysid order, alternating starboard and port and filling rank 1 before
 rank 2: with the paper's graph (eq. 19, ``listens_to = {2=[1], 3=[1,2], 4=[2], 5=[3,4]}``)
 sysid 2 leads the starboard wing, 3 the port wing, 4 and 5 follow them.
+
+Local frame everywhere else: x east, y north, metres; velocities (east, north) in m/s; courses
+in radians clockwise from north. The laws are pure functions (state and parameters in, command
+out); nothing here keeps state between calls.
 """
 
 from __future__ import annotations
 
+import enum
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from autopilot.scenario import FormationConfig
+from autopilot.geo import course_of, wrap_pi
+from autopilot.scenario import KNOT_MPS, FormationConfig
 
 
 def v_slots_fwd_stbd_m(
@@ -50,3 +59,347 @@ def slot_offset_xy_m(slot_fwd_stbd_m: tuple[float, float], leader_course_rad: fl
     s, c = math.sin(leader_course_rad), math.cos(leader_course_rad)
     # forward unit (sin, cos); starboard unit (cos, -sin)
     return np.array([fwd * s + stbd * c, fwd * c - stbd * s])
+
+
+# ------------------------------------------------------------------------------------------------
+# The communication graph (paper sec. III.B.2, eq. 19-21)
+# ------------------------------------------------------------------------------------------------
+def graph_matrices(
+    listens_to: Mapping[int, Iterable[int]], sysids: Sequence[int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The weight, in-degree and Laplacian matrices ``(A, D, L)`` of the directed graph
+    (paper eq. 19, 20, 21), rows and columns in the order of ``sysids``.
+
+    ``a_ij = 1`` when vessel ``sysids[i]`` listens to ``sysids[j]`` (information flows from j
+    to i), else 0; ``D = diag(sum_j a_ij)`` the in-degrees; ``L = D - A``. A vessel absent from
+    ``listens_to`` (the leader) has an all-zero row. Raises ``ValueError`` on a repeated sysid,
+    an edge to or from a vessel not in ``sysids``, or a self-loop.
+    """
+    order = [int(s) for s in sysids]
+    index = {s: k for k, s in enumerate(order)}
+    if len(index) != len(order):
+        raise ValueError(f"sysids must be distinct, got {order}")
+    n = len(order)
+    a = np.zeros((n, n))
+    for i, targets in listens_to.items():
+        if i not in index:
+            raise ValueError(f"listens_to names vessel {i}, which is not among sysids {order}")
+        for j in targets:
+            if j not in index:
+                raise ValueError(f"vessel {i} listens to {j}, which is not among sysids {order}")
+            if j == i:
+                raise ValueError(f"vessel {i} cannot listen to itself")
+            a[index[i], index[j]] = 1.0
+    d = np.diag(a.sum(axis=1))
+    return a, d, d - a
+
+
+# ------------------------------------------------------------------------------------------------
+# Consensus formation control (paper sec. III.B.2, eq. 22-23)
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class FormationGains:
+    """Gains and limits of the consensus law.
+
+    The defaults bring the paper's Table 1 fleet (15 kn vessels, followers allowed to sprint
+    to 25 kn) into a 20 m tolerance of its V in about the paper's 12 minutes (sec. V.A.3,
+    Fig. 18): see ``tests/test_formation.py``.
+    """
+
+    #: k of the law, 1/s: the relative-position error decays at this rate per unit in-degree
+    consensus_gain_per_s: float = 0.007
+    #: a follower's speed limit (the paper's "maximum speed limit" of sec. V.A.3), m/s
+    max_speed_mps: float = 25.0 * KNOT_MPS
+    #: below this commanded speed ``velocity_to_setpoints`` keeps the fallback course, m/s
+    still_below_mps: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check_positive("consensus_gain_per_s", self.consensus_gain_per_s)
+        _check_positive("max_speed_mps", self.max_speed_mps)
+        if not (math.isfinite(self.still_below_mps) and 0.0 <= self.still_below_mps < self.max_speed_mps):
+            raise ValueError(
+                f"still_below_mps must be in [0, max_speed_mps = {self.max_speed_mps:g}), got {self.still_below_mps!r}"
+            )
+
+
+def _check_positive(name: str, value: float) -> None:
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def _xy(value: ArrayLike, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be a finite (east, north) pair, got {value!r}")
+    return arr
+
+
+def _xy_rows(value: ArrayLike, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1, 2) if np.size(value) else np.zeros((0, 2))
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must hold finite (east, north) pairs, got {value!r}")
+    return arr
+
+
+def saturate_velocity_mps(v_xy_mps: ArrayLike, max_speed_mps: float) -> np.ndarray:
+    """``v`` scaled down to ``max_speed_mps`` if faster, direction kept (m/s, local frame)."""
+    v = np.asarray(v_xy_mps, dtype=float)
+    speed = float(np.hypot(v[0], v[1]))
+    return v * (max_speed_mps / speed) if speed > max_speed_mps else v.copy()
+
+
+def consensus_velocity_mps(
+    *,
+    own_xy_m: ArrayLike,
+    own_slot_xy_m: ArrayLike,
+    neighbours_xy_m: ArrayLike,
+    neighbours_slot_xy_m: ArrayLike,
+    leader_velocity_xy_mps: ArrayLike,
+    gain_per_s: float,
+    max_speed_mps: float,
+) -> np.ndarray:
+    """Follower i's commanded velocity (east, north), m/s, from what it knows locally:
+
+        v_i = v_L - k * sum_j a_ij ((x_i - eta_i) - (x_j - eta_j)),   saturated to max speed
+
+    over the vessels j that i listens to (``a_ij = 1``; pass only the fresh ones). Positions
+    ``x`` are local metres (x east, y north); ``eta`` are the slot offsets from the leader in
+    the local frame, already rotated with the leader's course (``slot_offset_xy_m``); the
+    leader's own eta is (0, 0). ``v_L`` is the leader's velocity fed forward (local frame,
+    m/s), ``k = gain_per_s`` (1/s). Saturation scales the vector down to ``max_speed_mps``
+    and keeps its direction.
+
+    This is the paper's eq. 22-23: the term in the sum is the edge error
+    ``e_ij = x_i - x_j - (eta_i - eta_j)`` of eq. 22, and the sum is row i of ``-L x`` with
+    the offsets removed (eq. 23). With the formation's desired positions ``x_i* = x_L + eta_i``
+    and ``xi_i = x_i - x_i*`` the closed loop of single integrators (unsaturated, straight
+    leader) is ``xi' = -k L_f xi``, ``L_f`` the followers' block of L. When the graph has a
+    spanning tree rooted at the leader every eigenvalue of ``L_f`` has a positive real part,
+    so every error converges to zero (Ren & Beard, IEEE TAC 50(5), 2005). A turning leader
+    moves the slots too (``eta'`` is not fed forward here): the errors then stay bounded by
+    about ``|eta'| / k`` (Ren 2007 treats the time-varying reference).
+    """
+    x_i = _xy(own_xy_m, "own_xy_m")
+    eta_i = _xy(own_slot_xy_m, "own_slot_xy_m")
+    x_j = _xy_rows(neighbours_xy_m, "neighbours_xy_m")
+    eta_j = _xy_rows(neighbours_slot_xy_m, "neighbours_slot_xy_m")
+    if len(x_j) == 0:
+        raise ValueError("consensus needs at least one neighbour (see choose_formation_source)")
+    if x_j.shape != eta_j.shape:
+        raise ValueError(f"{len(x_j)} neighbour positions but {len(eta_j)} neighbour slots")
+    _check_positive("gain_per_s", gain_per_s)
+    _check_positive("max_speed_mps", max_speed_mps)
+    v_leader = _xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
+    error_sum = ((x_i - eta_i) - (x_j - eta_j)).sum(axis=0)
+    return saturate_velocity_mps(v_leader - gain_per_s * error_sum, max_speed_mps)
+
+
+def slot_tracking_velocity_mps(
+    *,
+    own_xy_m: ArrayLike,
+    own_slot_xy_m: ArrayLike,
+    leader_xy_m: ArrayLike,
+    leader_velocity_xy_mps: ArrayLike,
+    gain_per_s: float,
+    max_speed_mps: float,
+) -> np.ndarray:
+    """The fallback law when every neighbour is stale: the consensus law with the leader as
+    the only neighbour, ``v_i = v_L - k ((x_i - eta_i) - x_L)``, saturated (m/s, local frame).
+    ``leader_xy_m`` / ``leader_velocity_xy_mps`` are the leader's last known state or its state
+    propagated along its route (``propagate_along_route``)."""
+    return consensus_velocity_mps(
+        own_xy_m=own_xy_m,
+        own_slot_xy_m=own_slot_xy_m,
+        neighbours_xy_m=[leader_xy_m],
+        neighbours_slot_xy_m=[(0.0, 0.0)],
+        leader_velocity_xy_mps=leader_velocity_xy_mps,
+        gain_per_s=gain_per_s,
+        max_speed_mps=max_speed_mps,
+    )
+
+
+def velocity_to_setpoints(
+    v_cmd_xy_mps: ArrayLike, *, fallback_course_rad: float, still_below_mps: float = 0.05
+) -> tuple[float, float]:
+    """Heading and speed setpoints ``(course_rad, speed_mps)`` for the vessel's own course and
+    speed controllers from a commanded velocity (east, north), m/s. The course is clockwise
+    from north in [-pi, pi). Below ``still_below_mps`` the direction is meaningless, so the
+    course is ``fallback_course_rad`` (e.g. the present heading) and the speed the one asked."""
+    v = _xy(v_cmd_xy_mps, "v_cmd_xy_mps")
+    speed = float(np.hypot(v[0], v[1]))
+    if speed < still_below_mps:
+        return wrap_pi(fallback_course_rad), speed
+    return course_of(v[0], v[1]), speed
+
+
+class FormationSource(enum.Enum):
+    """Which law a follower keeps its slot with, and why (for STATUSTEXT and the log)."""
+
+    #: at least one vessel it listens to is fresh: the consensus law over the fresh ones
+    CONSENSUS = "consensus"
+    #: none of its neighbours is fresh, but the leader itself is heard: track the slot from it
+    LEADER_ONLY = "leader only"
+    #: nobody fresh; the leader's last known state propagated along its route
+    ROUTE_DEAD_RECKONING = "route dead reckoning"
+    #: nothing to steer by (no neighbour, no leader state, no route): hold
+    NONE = "none"
+
+
+@dataclass(frozen=True, kw_only=True)
+class FormationChoice:
+    source: FormationSource
+    #: the fresh neighbours to run the consensus over (empty unless CONSENSUS), sorted
+    neighbours: tuple[int, ...]
+    #: one line for STATUSTEXT / the log
+    reason: str
+
+
+def choose_formation_source(
+    *,
+    listens_to: Iterable[int],
+    fresh_sysids: Iterable[int],
+    leader_sysid: int,
+    leader_last_known: bool,
+    route_known: bool,
+) -> FormationChoice:
+    """Pick the law a follower uses now, in order of preference (issue 5 item 4):
+
+    CONSENSUS over the fresh vessels among those it ``listens_to``; else LEADER_ONLY if the
+    leader is in ``fresh_sysids`` although not a neighbour; else ROUTE_DEAD_RECKONING if it
+    has the leader's last known state and route; else NONE. The leader's velocity, which every
+    law feeds forward, comes from the leader's peer entry when fresh, else from the route.
+    """
+    fresh = set(fresh_sysids)
+    neighbours = tuple(sorted(set(listens_to)))
+    live = tuple(j for j in neighbours if j in fresh)
+    if live:
+        stale = [j for j in neighbours if j not in fresh]
+        reason = f"consensus on {_ids(live)}" + (f", {_ids(stale)} stale" if stale else "")
+        return FormationChoice(source=FormationSource.CONSENSUS, neighbours=live, reason=reason)
+    if leader_sysid in fresh:
+        return FormationChoice(source=FormationSource.LEADER_ONLY, neighbours=(),
+                               reason=f"neighbours {_ids(neighbours)} stale: slot from leader")
+    if leader_last_known and route_known:
+        return FormationChoice(source=FormationSource.ROUTE_DEAD_RECKONING, neighbours=(),
+                               reason="all stale: slot from leader's route")
+    return FormationChoice(source=FormationSource.NONE, neighbours=(),
+                           reason="all stale, no leader route: holding")
+
+
+def _ids(sysids: Iterable[int]) -> str:
+    return ",".join(str(s) for s in sysids)
+
+
+def propagate_along_route(
+    *,
+    last_xy_m: ArrayLike,
+    elapsed_s: float,
+    speed_mps: float,
+    route_xy_m: ArrayLike,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The leader's estimated ``(position_xy_m, velocity_xy_mps)`` ``elapsed_s`` after it was
+    last known at ``last_xy_m``, sailing the polyline ``route_xy_m`` (N x 2 local metres,
+    N >= 1) at ``speed_mps``: its last position is projected onto the route, moved on by
+    ``speed * elapsed`` along it, and the velocity is along the leg reached. At the route's
+    end it stops there (velocity zero)."""
+    p = _xy(last_xy_m, "last_xy_m")
+    route = _xy_rows(route_xy_m, "route_xy_m")
+    if len(route) == 0:
+        raise ValueError("route_xy_m needs at least one point")
+    if not (math.isfinite(elapsed_s) and elapsed_s >= 0.0 and math.isfinite(speed_mps) and speed_mps >= 0.0):
+        raise ValueError(f"elapsed_s and speed_mps must be finite and >= 0, got {elapsed_s!r}, {speed_mps!r}")
+    if len(route) == 1:
+        return route[0].copy(), np.zeros(2)
+    starts, ends = route[:-1], route[1:]
+    legs = ends - starts
+    lengths = np.hypot(legs[:, 0], legs[:, 1])
+    cum = np.concatenate(([0.0], np.cumsum(lengths)))
+    # projection of p on every leg; the nearest foot gives the arc length travelled so far
+    safe = np.where(lengths > 0.0, lengths, 1.0)
+    frac = np.clip(((p - starts) * legs).sum(axis=1) / safe**2, 0.0, 1.0)
+    feet = starts + frac[:, None] * legs
+    leg = int(np.argmin(np.hypot(*(feet - p).T)))
+    s = cum[leg] + frac[leg] * lengths[leg] + speed_mps * elapsed_s
+    if s >= cum[-1]:
+        return route[-1].copy(), np.zeros(2)
+    k = int(np.searchsorted(cum, s, side="right") - 1)
+    k = min(max(k, 0), len(lengths) - 1)
+    unit = legs[k] / lengths[k]
+    return starts[k] + (s - cum[k]) * unit, speed_mps * unit
+
+
+# ------------------------------------------------------------------------------------------------
+# Closed-loop helper for tests and measurements: single-integrator followers, straight leader
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True, eq=False)
+class ConsensusRun:
+    """A simulated run: ``t_s`` (n,) and, per follower sysid, its slot error ``|x_i - x_i*|``
+    in metres (n,) and its track (n, 2)."""
+
+    t_s: np.ndarray
+    errors_m: Mapping[int, np.ndarray]
+    tracks_xy_m: Mapping[int, np.ndarray]
+    leader_track_xy_m: np.ndarray
+
+    def max_error_m(self) -> np.ndarray:
+        """The largest follower error at each time, metres."""
+        return np.max(np.vstack(list(self.errors_m.values())), axis=0)
+
+    def time_within_s(self, tolerance_m: float) -> float | None:
+        """The first time after which every follower stays within ``tolerance_m`` of its slot
+        to the end of the run (``metrics.json``'s ``formation_converged_s``); None if never."""
+        outside = np.nonzero(self.max_error_m() > tolerance_m)[0]
+        if len(outside) == 0:
+            return float(self.t_s[0])
+        last = int(outside[-1])
+        return None if last + 1 >= len(self.t_s) else float(self.t_s[last + 1])
+
+
+def simulate_consensus(
+    *,
+    leader_xy_m: ArrayLike,
+    leader_velocity_xy_mps: ArrayLike,
+    followers_xy_m: Mapping[int, ArrayLike],
+    slots_fwd_stbd_m: Mapping[int, tuple[float, float]],
+    listens_to: Mapping[int, Iterable[int]],
+    leader_sysid: int = 1,
+    gains: FormationGains = FormationGains(),
+    duration_s: float,
+    step_s: float = 1.0,
+) -> ConsensusRun:
+    """Integrate (forward Euler) followers as single integrators ``x_i' = v_i`` under
+    ``consensus_velocity_mps``, every vessel hearing its neighbours' exact states, with the
+    leader on a straight line at a constant velocity; the slots rotate with the leader's
+    course (constant here)."""
+    v_leader = _xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
+    course_rad = course_of(v_leader[0], v_leader[1])
+    eta = {s: slot_offset_xy_m(slots_fwd_stbd_m[s], course_rad) for s in followers_xy_m}
+    eta[leader_sysid] = np.zeros(2)
+    x = {s: _xy(p, f"followers_xy_m[{s}]").copy() for s, p in followers_xy_m.items()}
+    x_leader = _xy(leader_xy_m, "leader_xy_m").copy()
+    n = int(round(duration_s / step_s)) + 1
+    t = np.arange(n) * step_s
+    errors = {s: np.empty(n) for s in x}
+    tracks = {s: np.empty((n, 2)) for s in x}
+    leader_track = np.empty((n, 2))
+    for k in range(n):
+        leader_track[k] = x_leader
+        for s in x:
+            tracks[s][k] = x[s]
+            errors[s][k] = float(np.hypot(*(x[s] - x_leader - eta[s])))
+        if k == n - 1:
+            break
+        v = {}
+        for s in x:
+            nbrs = tuple(listens_to[s])
+            pos = [x_leader if j == leader_sysid else x[j] for j in nbrs]
+            v[s] = consensus_velocity_mps(
+                own_xy_m=x[s], own_slot_xy_m=eta[s],
+                neighbours_xy_m=pos, neighbours_slot_xy_m=[eta[j] for j in nbrs],
+                leader_velocity_xy_mps=v_leader,
+                gain_per_s=gains.consensus_gain_per_s, max_speed_mps=gains.max_speed_mps,
+            )
+        for s in x:
+            x[s] = x[s] + step_s * v[s]
+        x_leader = x_leader + step_s * v_leader
+    return ConsensusRun(t_s=t, errors_m=errors, tracks_xy_m=tracks, leader_track_xy_m=leader_track)
