@@ -1,0 +1,128 @@
+"""The peer table: the latest state heard from every other vessel, with its age (issue 5 item 1).
+
+A peer unheard for longer than a timeout is stale and leaves the formation computation until it
+is heard again. Stamps are the time of *receipt* in simulation time (the vessel's own clock), so
+ages never depend on a peer's clock. Positions are local metres (x east, y north); velocities
+(east, north) in m/s; headings and courses radians clockwise from north. (GLOBAL_POSITION_INT's
+``vx`` is north and ``vy`` east, in cm/s: the link converts before calling ``update``.)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.geo import course_of
+
+#: A reasonable staleness timeout, seconds: at 5 Hz positions this is 15 missed messages, and
+#: about MAVSDK's heartbeat watchdog (shared/REFERENCE.md).
+DEFAULT_PEER_TIMEOUT_S = 3.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class PeerState:
+    """One peer's state as received."""
+
+    sysid: int
+    xy_m: tuple[float, float]
+    velocity_xy_mps: tuple[float, float]
+    heading_rad: float
+    #: when it was received, simulation seconds
+    time_s: float
+
+    def __post_init__(self) -> None:
+        if isinstance(self.sysid, bool) or not isinstance(self.sysid, int) or not 1 <= self.sysid <= 255:
+            raise ValueError(f"sysid must be an integer 1-255, got {self.sysid!r}")
+        xy = (float(self.xy_m[0]), float(self.xy_m[1]))
+        vel = (float(self.velocity_xy_mps[0]), float(self.velocity_xy_mps[1]))
+        if not all(math.isfinite(v) for v in (*xy, *vel, self.heading_rad, self.time_s)):
+            raise ValueError(f"peer {self.sysid}: every field must be finite")
+        object.__setattr__(self, "xy_m", xy)
+        object.__setattr__(self, "velocity_xy_mps", vel)
+
+    @classmethod
+    def from_course_speed(
+        cls, *, sysid: int, xy_m: tuple[float, float], course_rad: float, speed_mps: float,
+        heading_rad: float | None = None, time_s: float,
+    ) -> "PeerState":
+        """From course over ground and speed; the heading defaults to the course."""
+        vel = (speed_mps * math.sin(course_rad), speed_mps * math.cos(course_rad))
+        return cls(sysid=sysid, xy_m=xy_m, velocity_xy_mps=vel,
+                   heading_rad=course_rad if heading_rad is None else heading_rad, time_s=time_s)
+
+    @property
+    def speed_mps(self) -> float:
+        return math.hypot(*self.velocity_xy_mps)
+
+    @property
+    def course_rad(self) -> float:
+        """Course over ground, clockwise from north in [-pi, pi); the heading when still."""
+        return course_of(*self.velocity_xy_mps) if self.speed_mps > 1e-9 else self.heading_rad
+
+    def predicted_xy_m(self, now_s: float) -> np.ndarray:
+        """Position dead-reckoned to ``now_s`` at the received velocity, local metres."""
+        dt = now_s - self.time_s
+        return np.array([self.xy_m[0] + dt * self.velocity_xy_mps[0], self.xy_m[1] + dt * self.velocity_xy_mps[1]])
+
+
+@dataclass(frozen=True, kw_only=True)
+class PeerEstimate:
+    """What the table knows of one peer now: ``valid`` is False when it was never heard
+    (``state`` None, ``age_s`` inf) or its entry is older than the timeout."""
+
+    valid: bool
+    age_s: float
+    state: PeerState | None
+
+
+class PeerTable:
+    """The latest state per sysid. Not thread-safe; one owner (the vessel's event loop)."""
+
+    def __init__(self) -> None:
+        self._latest: dict[int, PeerState] = {}
+
+    def update(self, state: PeerState) -> bool:
+        """Record a received state; a state stamped earlier than the one held (a late UDP
+        datagram) is ignored. Returns True if it was recorded."""
+        held = self._latest.get(state.sysid)
+        if held is not None and state.time_s < held.time_s:
+            return False
+        self._latest[state.sysid] = state
+        return True
+
+    def age_s(self, sysid: int, now_s: float) -> float:
+        """Seconds since the peer was last heard; inf if never."""
+        held = self._latest.get(sysid)
+        return math.inf if held is None else now_s - held.time_s
+
+    def lookup(self, sysid: int, now_s: float, timeout_s: float) -> PeerEstimate:
+        """The peer's latest state with its age and validity (age <= timeout: a peer is stale
+        once unheard for *longer* than the timeout)."""
+        _check_timeout(timeout_s)
+        held = self._latest.get(sysid)
+        if held is None:
+            return PeerEstimate(valid=False, age_s=math.inf, state=None)
+        age = now_s - held.time_s
+        return PeerEstimate(valid=age <= timeout_s, age_s=age, state=held)
+
+    def fresh(self, now_s: float, timeout_s: float) -> dict[int, PeerState]:
+        """The entries no older than ``timeout_s``, by sysid (sorted)."""
+        _check_timeout(timeout_s)
+        return {s: p for s, p in sorted(self._latest.items()) if now_s - p.time_s <= timeout_s}
+
+    def __contains__(self, sysid: object) -> bool:
+        return sysid in self._latest
+
+    def __len__(self) -> int:
+        return len(self._latest)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(sorted(self._latest))
+
+
+def _check_timeout(timeout_s: float) -> None:
+    if not (math.isfinite(timeout_s) and timeout_s > 0.0):
+        raise ValueError(f"timeout_s must be positive and finite, got {timeout_s!r}")
