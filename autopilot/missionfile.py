@@ -31,7 +31,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.scenario import Scenario
+from autopilot.scenario import Scenario, ScenarioError
 
 WPL_HEADER = "QGC WPL 110"
 WPL_FIELD_COUNT = 12
@@ -50,14 +50,14 @@ WAYPOINT_FRAME = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
 HOME_FRAME = mavlink.MAV_FRAME_GLOBAL
 
 
-class MissionFileError(ValueError):
-    """A mission file that cannot be used; ``str()`` is one line: ``FILE: WHERE: problem``."""
+class MissionFileError(ScenarioError):
+    """A mission file that cannot be used; ``str()`` is one line: ``FILE: WHERE: problem``
+    (``where`` is ``line N`` or a ``.plan`` key). A kind of :class:`ScenarioError`, so the CLI
+    prints it as one line and exits 2 like any other bad input file."""
 
-    def __init__(self, path: Path | str, where: str, problem: str) -> None:
-        self.path = Path(path)
-        self.where = where
-        self.problem = problem
-        super().__init__(f"{path}: {where}: {problem}" if where else f"{path}: {problem}")
+    @property
+    def where(self) -> str:
+        return self.key
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -350,27 +350,18 @@ def renumbered(items: Iterable[MissionItem]) -> Mission:
     return tuple(replace(it, seq=i) for i, it in enumerate(items))
 
 
-def item_int_message(
-    item: MissionItem, *, target_system: int, target_component: int,
+def item_message(
+    item: MissionItem, *, target_system: int, target_component: int, as_int: bool = True,
     mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-) -> mavlink.MAVLink_mission_item_int_message:
-    """MISSION_ITEM_INT of an item: latitude / longitude in degE7."""
-    return mavlink.MAVLink_mission_item_int_message(
-        target_system, target_component, item.seq, item.frame, item.command, int(item.current),
-        int(item.autocontinue), *item.params,
-        int(round(item.lat_deg * 1e7)), int(round(item.lon_deg * 1e7)), float(item.alt_m), mission_type,
-    )
-
-
-def item_float_message(
-    item: MissionItem, *, target_system: int, target_component: int,
-    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-) -> mavlink.MAVLink_mission_item_message:
-    """The deprecated MISSION_ITEM (float degrees), for a vehicle that asks with MISSION_REQUEST."""
-    return mavlink.MAVLink_mission_item_message(
-        target_system, target_component, item.seq, item.frame, item.command, int(item.current),
-        int(item.autocontinue), *item.params, item.lat_deg, item.lon_deg, float(item.alt_m), mission_type,
-    )
+) -> mavlink.MAVLink_mission_item_int_message | mavlink.MAVLink_mission_item_message:
+    """MISSION_ITEM_INT of an item (latitude / longitude in degE7), or with ``as_int=False``
+    the deprecated MISSION_ITEM (float degrees), for a vehicle that asks with MISSION_REQUEST."""
+    if as_int:
+        cls, lat, lon = mavlink.MAVLink_mission_item_int_message, round(item.lat_deg * 1e7), round(item.lon_deg * 1e7)
+    else:
+        cls, lat, lon = mavlink.MAVLink_mission_item_message, item.lat_deg, item.lon_deg
+    return cls(target_system, target_component, item.seq, item.frame, item.command, int(item.current),
+               int(item.autocontinue), *item.params, lat, lon, float(item.alt_m), mission_type)
 
 
 def item_from_message(msg: mavlink.MAVLink_message) -> MissionItem:

@@ -13,8 +13,8 @@ from pymavlink import mavwp
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.missionfile import (
-    MissionFileError, MissionItem, format_plan, format_waypoints, item_float_message, item_from_message,
-    item_int_message, parse_plan, parse_waypoints, read_mission_file, scenario_mission, write_mission_file,
+    MissionFileError, MissionItem, format_plan, format_waypoints, item_from_message, item_message,
+    parse_plan, parse_waypoints, read_mission_file, scenario_mission, write_mission_file,
 )
 from autopilot.scenario import load_scenario
 
@@ -79,9 +79,9 @@ def test_any_mission_survives_both_formats_and_the_wire(points, radius_m):
     plan = parse_plan(format_plan(items), path=None)
     assert [(it.lat_deg, it.lon_deg) for it in plan] == [(it.lat_deg, it.lon_deg) for it in items]
     for it in items:  # MISSION_ITEM_INT carries degE7: 1e-7 deg, about a centimetre
-        back = item_from_message(item_int_message(it, target_system=1, target_component=1))
+        back = item_from_message(item_message(it, target_system=1, target_component=1))
         assert back.lat_deg == pytest.approx(it.lat_deg, abs=1e-7) and back.seq == it.seq
-        assert item_from_message(item_float_message(it, target_system=1, target_component=1)).command == 16
+        assert item_from_message(item_message(it, target_system=1, target_component=1, as_int=False)).command == 16
 
 
 @pytest.mark.parametrize("text, where, problem", [
