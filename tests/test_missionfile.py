@@ -31,7 +31,16 @@ def test_the_example_files_hold_the_same_mission(missions_dir):
     waypoints = [it for it in wpl[1:] if it.is_nav_waypoint]
     assert len(waypoints) == 4 and all(it.params[1] == 50.0 for it in waypoints)
     assert [it.seq for it in wpl] == list(range(len(wpl)))
-    assert any(it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and not it.has_position for it in wpl)
+
+
+def test_an_item_without_a_position(tmp_path):
+    path = tmp_path / "speed.waypoints"
+    path.write_text("QGC WPL 110\n" + WPL_LINE.format(i=0) + "\n1\t0\t2\t178\t0\t5.0\t-1\t0\t0\t0\t0\t1\n")
+    speed = read_mission_file(path)[1]
+    assert (speed.command_name, speed.has_position, speed.params[1]) == ("MAV_CMD_DO_CHANGE_SPEED", False, 5.0)
+    path.write_text("QGC WPL 110\n" + WPL_LINE.format(i=0) + "\n1\t0\t2\t178\t0\t5.0\t-1\t0\t30\t0\t0\t1\n")
+    with pytest.raises(MissionFileError, match="line 3: an item in frame 2 has no position"):
+        read_mission_file(path)
 
 
 def test_pymavlink_reads_our_waypoints_file_alike(missions_dir):
