@@ -1,0 +1,55 @@
+"""``fleetpilot vessel SCENARIO --sysid N``: run one vessel's autopilot process (autopilot.vessel).
+
+The launcher (``fleetpilot run`` / ``up``) starts one per vessel; it can also be started by hand
+next to ``fleetpilot sim`` to fly a vessel from QGroundControl, MAVProxy or MAVSDK. Runs until
+SIGINT/SIGTERM, then closes its sockets and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from autopilot.cli import BadInput
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("vessel", help="run one vessel's autopilot process",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("scenario", type=Path, help="scenario file (TOML)")
+    p.add_argument("--sysid", type=int, required=True, help="the vessel's MAVLink system id (in the scenario)")
+    p.add_argument("--port-base", type=int, default=0, help="shift every port of the fleet by N (default 0)")
+    p.add_argument("--state-dir", type=Path, default=None,
+                   help="where mission.json and params.json live (default runs/state/<scenario>-p<port-base>/vessel-<sysid>)")
+    p.add_argument("--tlog", type=Path, default=None, help="record the ground-station link's MAVLink traffic here")
+    p.set_defaults(handler=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from autopilot.ports import FleetPorts
+    from autopilot.scenario import load_scenario
+    from autopilot.vessel import VesselOptions, default_state_dir, run_vessel
+
+    scenario = load_scenario(args.scenario)
+    try:
+        scenario.vessel(args.sysid)
+    except KeyError:
+        raise BadInput(f"{args.scenario}: --sysid {args.sysid}: no vessel with this sysid "
+                       f"(the scenario has {', '.join(str(v.sysid) for v in scenario.vessels)})") from None
+    if not 0 <= args.port_base <= 50_000:
+        raise BadInput(f"--port-base {args.port_base}: must be in 0..50000")
+    # the parameters are checked now, so a bad [params] table is one line and exit 2
+    from autopilot.params import params_for_vessel
+    params_for_vessel(scenario)
+    ports = FleetPorts(port_base=args.port_base)
+    state_dir = args.state_dir or default_state_dir(scenario, sysid=args.sysid, port_base=args.port_base)
+    options = VesselOptions(scenario=scenario, sysid=args.sysid, ports=ports, state_dir=state_dir,
+                            tlog_path=args.tlog)
+    try:
+        return asyncio.run(run_vessel(options))
+    except OSError as exc:
+        if exc.errno in (98, 99):  # EADDRINUSE, EADDRNOTAVAIL
+            raise BadInput(f"cannot bind the vessel's ports (port base {args.port_base}): {exc.strerror}") from None
+        raise

@@ -1,0 +1,413 @@
+"""The mission: its items (item 0 is home, as ArduPilot has it), their validation against the
+chart, and the vehicle side of the MAVLink mission protocol (upload, download, clear).
+
+Protocol (MAVLink developer guide, "Mission Protocol"; shared/REFERENCE.md):
+
+- Upload: ``MISSION_COUNT`` -> we request each item with ``MISSION_REQUEST_INT(seq)`` (or the
+  legacy ``MISSION_REQUEST`` once the client has sent legacy ``MISSION_ITEM``) -> the client's
+  ``MISSION_ITEM_INT`` -> ... -> our ``MISSION_ACK``. An item out of order is re-requested; no
+  answer for :data:`ITEM_TIMEOUT_S` re-sends the request, at most :data:`MAX_RETRIES` times,
+  then the transfer is cancelled (``MAV_MISSION_OPERATION_CANCELLED``).
+- **Atomic**: items collect in a buffer; only when the last one has arrived and the whole
+  mission is valid is it committed (persisted first, then put in force) and acknowledged. A
+  refusal, a cancel or a broken-off transfer leaves the old mission untouched.
+- Download: ``MISSION_REQUEST_LIST`` -> ``MISSION_COUNT`` -> each ``MISSION_REQUEST_INT`` /
+  ``MISSION_REQUEST`` answered with ``MISSION_ITEM_INT`` / ``MISSION_ITEM`` (stateless: any
+  item may be asked for at any time). Item 0 is the vehicle's home, whatever was uploaded.
+- Clear: ``MISSION_CLEAR_ALL`` -> commit an empty mission -> ``MISSION_ACK``.
+- Only ``MAV_MISSION_TYPE_MISSION``: a fence or rally download gets a count of 0, an upload of
+  them ``MAV_MISSION_UNSUPPORTED``.
+
+Refusals, each with a STATUSTEXT saying why:
+
+| problem | MAV_MISSION_RESULT |
+|---|---|
+| more than :data:`MAX_ITEMS` items | NO_SPACE |
+| a command other than NAV_WAYPOINT (16) | UNSUPPORTED |
+| a frame other than GLOBAL(_INT) / GLOBAL_RELATIVE_ALT(_INT) | UNSUPPORTED_FRAME |
+| latitude off the chart, or any waypoint on land | INVALID_PARAM5_X (x is latitude) |
+| longitude off the chart | INVALID_PARAM6_Y (y is longitude) |
+| an item out of sequence that cannot be re-requested | INVALID_SEQUENCE |
+| an upload from a second client while one runs | DENIED |
+
+Positions: ``x``/``y`` as degE7 integers (the _INT convention) inside; the legacy float
+messages are converted at this boundary. Waypoints become local metres with the chart's origin.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.chart import Chart
+from autopilot.link import Address
+
+#: Items a mission may hold, home included.
+MAX_ITEMS = 500
+#: Re-send a request after this long without the item (MAVLink default 1500 ms).
+ITEM_TIMEOUT_S = 1.5
+#: Re-sends before giving up (MAVLink: at most 5 retries).
+MAX_RETRIES = 5
+
+GLOBAL_FRAMES = frozenset({
+    mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+})
+SUPPORTED_COMMANDS = frozenset({mavlink.MAV_CMD_NAV_WAYPOINT})
+Point = tuple[float, float]
+
+
+class MissionRefusal(ValueError):
+    """An item or mission refused: ``result`` is the MAV_MISSION_RESULT, ``str()`` the reason."""
+
+    def __init__(self, result: int, reason: str) -> None:
+        super().__init__(reason)
+        self.result = result
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionItem:
+    """One mission item as the _INT messages carry it (x = latitude degE7, y = longitude degE7,
+    z = altitude m, ignored on the water)."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int = 0
+    autocontinue: int = 1
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+
+    @property
+    def lat_deg(self) -> float:
+        return self.x * 1e-7
+
+    @property
+    def lon_deg(self) -> float:
+        return self.y * 1e-7
+
+    @classmethod
+    def from_message(cls, msg: mavlink.MAVLink_message) -> "MissionItem":
+        """From MISSION_ITEM_INT or (legacy, float degrees) MISSION_ITEM; raises
+        MissionRefusal for a non-finite position."""
+        if msg.get_type() == "MISSION_ITEM":
+            if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
+                raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X, f"item {msg.seq}: position is not a number")
+            x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
+        else:
+            x, y = int(msg.x), int(msg.y)
+        return cls(seq=int(msg.seq), frame=int(msg.frame), command=int(msg.command), current=int(msg.current),
+                   autocontinue=int(msg.autocontinue), param1=float(msg.param1), param2=float(msg.param2),
+                   param3=float(msg.param3), param4=float(msg.param4), x=x, y=y, z=float(msg.z))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "MissionItem":
+        return cls(**{k: data[k] for k in cls.__dataclass_fields__})
+
+    def as_int_message(self, *, target_system: int, target_component: int) -> mavlink.MAVLink_message:
+        return mavlink.MAVLink_mission_item_int_message(
+            target_system, target_component, self.seq, self.frame, self.command, self.current,
+            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y,
+            self.z, mavlink.MAV_MISSION_TYPE_MISSION)
+
+    def as_float_message(self, *, target_system: int, target_component: int) -> mavlink.MAVLink_message:
+        return mavlink.MAVLink_mission_item_message(
+            target_system, target_component, self.seq, self.frame, self.command, self.current,
+            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.lat_deg,
+            self.lon_deg, self.z, mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+def home_item(*, lat_deg: float, lon_deg: float) -> MissionItem:
+    """Item 0 as the vehicle reports it: its home."""
+    return MissionItem(seq=0, frame=mavlink.MAV_FRAME_GLOBAL, command=mavlink.MAV_CMD_NAV_WAYPOINT,
+                       x=int(round(lat_deg * 1e7)), y=int(round(lon_deg * 1e7)))
+
+
+def check_item(item: MissionItem, chart: Chart) -> Point | None:
+    """Validate one item; its local position (None for item 0, home, which the vehicle sets
+    itself). Raises :class:`MissionRefusal` with the result code and the reason."""
+    if item.frame not in GLOBAL_FRAMES:
+        raise MissionRefusal(mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
+                             f"item {item.seq}: frame {item.frame} unsupported (use GLOBAL_RELATIVE_ALT_INT)")
+    if item.seq == 0:
+        return None
+    if item.command not in SUPPORTED_COMMANDS:
+        raise MissionRefusal(mavlink.MAV_MISSION_UNSUPPORTED,
+                             f"item {item.seq}: command {item.command} unsupported (only NAV_WAYPOINT)")
+    xy = chart.local_of(item.lat_deg, item.lon_deg)
+    x_min, x_max, y_min, y_max = chart.extent_xy_m
+    if not y_min <= xy[1] < y_max:
+        raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X,
+                             f"item {item.seq}: latitude {item.lat_deg:.6f} is off the chart")
+    if not x_min <= xy[0] < x_max:
+        raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM6_Y,
+                             f"item {item.seq}: longitude {item.lon_deg:.6f} is off the chart")
+    if chart.is_land(xy):
+        raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X,
+                             f"item {item.seq}: waypoint ({xy[0]:.0f}, {xy[1]:.0f}) m is on land")
+    return xy
+
+
+@dataclass(frozen=True, kw_only=True)
+class Mission:
+    """A valid mission: the items as received (item 0 the uploaded home, ignored) and the
+    waypoints of items 1.. in local metres. ``version`` increases with every commit."""
+
+    items: tuple[MissionItem, ...] = ()
+    waypoints_xy_m: tuple[Point, ...] = ()
+    version: int = 0
+
+    @property
+    def count(self) -> int:
+        """Items including home (what MISSION_COUNT reports); 0 for no mission at all."""
+        return len(self.items)
+
+    @property
+    def has_waypoints(self) -> bool:
+        return len(self.waypoints_xy_m) > 0
+
+    def to_items_json(self) -> list[dict[str, Any]]:
+        return [item.to_dict() for item in self.items]
+
+
+def build_mission(items: list[MissionItem], chart: Chart, *, version: int) -> Mission:
+    """Validate every item (in sequence) and make a :class:`Mission`; raises MissionRefusal."""
+    if len(items) > MAX_ITEMS:
+        raise MissionRefusal(mavlink.MAV_MISSION_NO_SPACE, f"{len(items)} items: at most {MAX_ITEMS} fit")
+    waypoints = []
+    for i, item in enumerate(items):
+        if item.seq != i:
+            raise MissionRefusal(mavlink.MAV_MISSION_INVALID_SEQUENCE, f"item {i} has seq {item.seq}")
+        xy = check_item(item, chart)
+        if xy is not None:
+            waypoints.append(xy)
+    return Mission(items=tuple(items), waypoints_xy_m=tuple(waypoints), version=version)
+
+
+def mission_from_json(items_json: list[dict[str, Any]], chart: Chart, *, version: int) -> Mission:
+    """A stored mission re-validated against today's chart; raises MissionRefusal or
+    (malformed file) KeyError/TypeError/ValueError."""
+    return build_mission([MissionItem.from_dict(d) for d in items_json], chart, version=version)
+
+
+# ------------------------------------------------------------------------------------------------
+# The protocol server
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class Client:
+    """Who talks to us: its UDP address and MAVLink identity."""
+
+    addr: Address
+    sysid: int
+    compid: int
+
+
+@dataclass(kw_only=True)
+class _Upload:
+    client: Client
+    count: int
+    items: list[MissionItem] = field(default_factory=list)
+    legacy: bool = False
+    last_activity_s: float = 0.0
+    retries: int = 0
+
+
+Send = Callable[[mavlink.MAVLink_message, Address], None]
+Announce = Callable[[int, str], None]
+Commit = Callable[[Mission], None]
+
+
+class MissionServer:
+    """The vehicle side of the mission protocol for one vehicle.
+
+    ``send(msg, addr)`` sends a reply; ``announce(severity, text)`` a STATUSTEXT; ``commit(m)``
+    persists and puts a new mission in force (raising OSError if it cannot be persisted);
+    ``home()`` gives item 0 for downloads. ``now_s`` is a monotonic wall clock (the protocol's
+    timeouts are the ground station's, in real time)."""
+
+    def __init__(self, *, sysid: int, compid: int, chart: Chart, mission: Mission, send: Send,
+                 announce: Announce, commit: Commit, home: Callable[[], MissionItem]) -> None:
+        self.sysid, self.compid = sysid, compid
+        self.chart = chart
+        self.mission = mission
+        self._send, self._announce, self._commit, self._home = send, announce, commit, home
+        self._upload: _Upload | None = None
+        self._last_accepted: tuple[Client, int] | None = None
+
+    @property
+    def uploading(self) -> bool:
+        return self._upload is not None
+
+    # -- dispatch ----------------------------------------------------------------------------
+    def handle(self, msg: mavlink.MAVLink_message, client: Client, now_s: float) -> bool:
+        """Handle a mission-protocol message addressed to us; False if it is not one."""
+        mtype = msg.get_type()
+        handler = {
+            "MISSION_COUNT": self._on_count,
+            "MISSION_ITEM_INT": self._on_item,
+            "MISSION_ITEM": self._on_item,
+            "MISSION_REQUEST_LIST": self._on_request_list,
+            "MISSION_REQUEST_INT": self._on_request,
+            "MISSION_REQUEST": self._on_request,
+            "MISSION_CLEAR_ALL": self._on_clear,
+            "MISSION_ACK": self._on_ack,
+        }.get(mtype)
+        if handler is None:
+            return False
+        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, self.compid):
+            return True  # for another system: not ours to answer
+        handler(msg, client, now_s)
+        return True
+
+    def tick(self, now_s: float) -> None:
+        """Timeouts: re-request the awaited item, or give up after MAX_RETRIES."""
+        up = self._upload
+        if up is None or now_s - up.last_activity_s < ITEM_TIMEOUT_S:
+            return
+        if up.retries >= MAX_RETRIES:
+            self._upload = None
+            self._ack(up.client, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+            self._announce(mavlink.MAV_SEVERITY_WARNING,
+                           f"Mission upload timed out at item {len(up.items)}: old mission kept")
+            return
+        up.retries += 1
+        up.last_activity_s = now_s
+        self._request(up)
+
+    # -- upload ------------------------------------------------------------------------------
+    def _on_count(self, msg, client: Client, now_s: float) -> None:
+        if msg.mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+            self._ack(client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type=msg.mission_type)
+            self._announce(mavlink.MAV_SEVERITY_WARNING, f"Mission type {msg.mission_type} unsupported")
+            return
+        if self._upload is not None and self._upload.client != client:
+            self._ack(client, mavlink.MAV_MISSION_DENIED)
+            self._announce(mavlink.MAV_SEVERITY_WARNING, "Mission upload refused: another upload in progress")
+            return
+        if msg.count > MAX_ITEMS:
+            self._upload = None
+            self._ack(client, mavlink.MAV_MISSION_NO_SPACE)
+            self._announce(mavlink.MAV_SEVERITY_WARNING,
+                           f"Mission refused: {msg.count} items, at most {MAX_ITEMS} fit")
+            return
+        if msg.count == 0:
+            self._upload = None
+            self._finish(client, [])
+            return
+        self._upload = _Upload(client=client, count=int(msg.count), last_activity_s=now_s)
+        self._request(self._upload)
+
+    def _on_item(self, msg, client: Client, now_s: float) -> None:
+        if msg.mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+            return
+        up = self._upload
+        if up is None or up.client != client:
+            last = self._last_accepted
+            if last is not None and last[0] == client and msg.seq == last[1] - 1:
+                self._ack(client, mavlink.MAV_MISSION_ACCEPTED)  # our ACK was lost: say it again
+            return
+        up.legacy = msg.get_type() == "MISSION_ITEM"
+        if msg.seq != len(up.items):
+            if msg.seq >= up.count:
+                self._upload = None
+                self._ack(client, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+                self._announce(mavlink.MAV_SEVERITY_WARNING,
+                               f"Mission refused: item {msg.seq} of a {up.count}-item upload")
+                return
+            up.last_activity_s = now_s
+            self._request(up)  # out of order (or a duplicate): ask again for the one we need
+            return
+        try:
+            item = MissionItem.from_message(msg)
+            check_item(item, self.chart)
+        except MissionRefusal as refusal:
+            self._upload = None
+            self._ack(client, refusal.result)
+            self._announce(mavlink.MAV_SEVERITY_WARNING, f"Mission refused: {refusal}")
+            return
+        up.items.append(item)
+        up.last_activity_s, up.retries = now_s, 0
+        if len(up.items) < up.count:
+            self._request(up)
+            return
+        self._upload = None
+        self._finish(client, up.items)
+
+    def _finish(self, client: Client, items: list[MissionItem]) -> None:
+        try:
+            mission = build_mission(items, self.chart, version=self.mission.version + 1)
+        except MissionRefusal as refusal:
+            self._ack(client, refusal.result)
+            self._announce(mavlink.MAV_SEVERITY_WARNING, f"Mission refused: {refusal}")
+            return
+        try:
+            self._commit(mission)
+        except OSError as exc:
+            self._ack(client, mavlink.MAV_MISSION_ERROR)
+            self._announce(mavlink.MAV_SEVERITY_ERROR, f"Mission not saved ({exc.strerror}): old mission kept")
+            return
+        self.mission = mission
+        self._last_accepted = (client, len(items))
+        self._ack(client, mavlink.MAV_MISSION_ACCEPTED)
+        if items:
+            self._announce(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {len(mission.waypoints_xy_m)} waypoints")
+        else:
+            self._announce(mavlink.MAV_SEVERITY_INFO, "Mission cleared")
+
+    def _request(self, up: _Upload) -> None:
+        seq = len(up.items)
+        cls = mavlink.MAVLink_mission_request_message if up.legacy else mavlink.MAVLink_mission_request_int_message
+        self._send(cls(up.client.sysid, up.client.compid, seq, mavlink.MAV_MISSION_TYPE_MISSION), up.client.addr)
+
+    # -- download, clear ---------------------------------------------------------------------
+    def _items_for_download(self) -> list[MissionItem]:
+        if not self.mission.items:
+            return []
+        return [self._home()] + list(self.mission.items[1:])
+
+    def _on_request_list(self, msg, client: Client, now_s: float) -> None:
+        count = len(self._items_for_download()) if msg.mission_type == mavlink.MAV_MISSION_TYPE_MISSION else 0
+        self._send(mavlink.MAVLink_mission_count_message(client.sysid, client.compid, count, msg.mission_type),
+                   client.addr)
+
+    def _on_request(self, msg, client: Client, now_s: float) -> None:
+        items = self._items_for_download() if msg.mission_type == mavlink.MAV_MISSION_TYPE_MISSION else []
+        if not 0 <= msg.seq < len(items):
+            self._ack(client, mavlink.MAV_MISSION_INVALID_SEQUENCE, mission_type=msg.mission_type)
+            return
+        item = items[msg.seq]
+        if msg.get_type() == "MISSION_REQUEST":
+            reply = item.as_float_message(target_system=client.sysid, target_component=client.compid)
+        else:
+            reply = item.as_int_message(target_system=client.sysid, target_component=client.compid)
+        self._send(reply, client.addr)
+
+    def _on_clear(self, msg, client: Client, now_s: float) -> None:
+        if msg.mission_type not in (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_ALL):
+            self._ack(client, mavlink.MAV_MISSION_ACCEPTED, mission_type=msg.mission_type)  # nothing to clear
+            return
+        if self._upload is not None and self._upload.client == client:
+            self._upload = None
+        self._finish(client, [])
+
+    def _on_ack(self, msg, client: Client, now_s: float) -> None:
+        up = self._upload
+        if up is not None and up.client == client and msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            self._upload = None  # the client cancelled: the old mission stands
+            self._announce(mavlink.MAV_SEVERITY_WARNING, "Mission upload cancelled: old mission kept")
+
+    def _ack(self, client: Client, result: int, *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
+        self._send(mavlink.MAVLink_mission_ack_message(client.sysid, client.compid, result, mission_type),
+                   client.addr)

@@ -1,0 +1,93 @@
+"""Flight modes with ArduPilot Rover's numbers, the HEARTBEAT flags a ground station reads, and
+the station-keeping law that HOLD (and every mode without a target) uses.
+
+| mode | custom_mode | what the vessel does |
+|---|---|---|
+| HOLD | 4 | keeps station where it entered HOLD (see :func:`station_keeping_setpoint`) |
+| LOITER | 5 | the same station keeping (ArduPilot's boats loiter to hold position) |
+| FOLLOW | 6 | keeps its formation slot (issue 5); with no leader data it keeps station and says so |
+| AUTO | 10 | plans the route through the mission's waypoints, then follows it; HOLD at the end |
+| RTL | 11 | plans a route home (mission item 0) and follows it; HOLD there |
+| GUIDED | 15 | accepted; keeps station (no guided target source yet) |
+
+HEARTBEAT (ArduPilot's convention, shared/REFERENCE.md): ``base_mode`` always has
+CUSTOM_MODE_ENABLED, plus GUIDED_ENABLED in the autopilot modes (all of the above), plus
+SAFETY_ARMED when armed; ``system_status`` STANDBY disarmed, ACTIVE armed, CRITICAL during a
+failsafe.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.geo import course_of
+
+
+class Mode(enum.IntEnum):
+    """Rover ``custom_mode`` numbers (ArduPilot Rover, mode.h)."""
+
+    HOLD = 4
+    LOITER = 5
+    FOLLOW = 6
+    AUTO = 10
+    RTL = 11
+    GUIDED = 15
+
+
+#: Modes that ground stations may select with DO_SET_MODE / SET_MODE.
+SELECTABLE_MODES = frozenset(Mode)
+#: Modes in which the autopilot steers (GUIDED_ENABLED in base_mode): all of ours.
+AUTOPILOT_MODES = frozenset(Mode)
+
+
+def base_mode_flags(*, mode: Mode, armed: bool) -> int:
+    """HEARTBEAT ``base_mode`` as ArduPilot sets it."""
+    flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if mode in AUTOPILOT_MODES:
+        flags |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if armed:
+        flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    return flags
+
+
+def system_status(*, armed: bool, failsafe: bool) -> int:
+    """HEARTBEAT ``system_status``."""
+    if failsafe:
+        return mavlink.MAV_STATE_CRITICAL
+    return mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
+
+
+def mode_name(number: int) -> str:
+    try:
+        return Mode(number).name
+    except ValueError:
+        return f"mode {number}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Setpoint:
+    """What the controllers track: a course (radians clockwise from north) and a speed
+    through the water (m/s). ``speed_mps == 0`` lets the vessel coast (throttle 0)."""
+
+    course_rad: float
+    speed_mps: float
+
+
+def station_keeping_setpoint(
+    *, station_xy_m: tuple[float, float], xy_m: tuple[float, float], course_rad: float,
+    hold_radius_m: float, hold_speed_mps: float,
+) -> Setpoint:
+    """HOLD: inside ``hold_radius_m`` of the station, coast on the present course (no
+    throttle, no turning); outside, head for the station at a speed growing with the distance
+    beyond the radius, up to ``hold_speed_mps`` (a proportional law with a dead band: the
+    vessel cannot stop dead, so it drifts inside the circle and comes back when it leaves)."""
+    dx, dy = station_xy_m[0] - xy_m[0], station_xy_m[1] - xy_m[1]
+    distance = math.hypot(dx, dy)
+    if distance <= hold_radius_m:
+        return Setpoint(course_rad=course_rad, speed_mps=0.0)
+    speed = min(hold_speed_mps, hold_speed_mps * (distance - hold_radius_m) / hold_radius_m + 0.2 * hold_speed_mps)
+    return Setpoint(course_rad=course_of(dx, dy), speed_mps=speed)

@@ -1,0 +1,210 @@
+"""The vessel's tunable parameters: a typed table (name, unit, range, default, description) and
+the immutable set of values in force.
+
+Names follow MAVLink's rule (at most 16 characters, upper case) so that ``PARAM_SET`` and
+every ground station can address them. Values are SI (metres, seconds, m/s, radians) and are
+checked when they are set, never inside the control loops: :meth:`Params.with_values` checks
+each value against its range (and integrality) and then the cross-parameter rules of
+:func:`_check_combination`, raising :class:`ParamError` with one line naming the parameter.
+
+Where values come from, later wins (see :func:`params_for_vessel`):
+
+1. the defaults of :data:`PARAM_TABLE`;
+2. the scenario's mission (``cruise_speed_kn`` -> ``CRUISE_SPEED``, ``acceptance_radius_m`` ->
+   ``WP_RADIUS``) and the formation's ``spacing_m`` is not a parameter;
+3. the scenario's ``[params]`` table (validated here: a bad name or value is a ScenarioError);
+4. values a ground station set with ``PARAM_SET``, persisted in the state directory.
+
+The formation and avoidance parameters (``FORM_*``, ``APF_*``, ``PEER_*``) are used by the
+formation laws (issue 5); they are declared here so a ground station sees one table.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from autopilot.scenario import KNOT_MPS, Scenario, ScenarioError
+
+#: MAVLink's limit on a parameter name (PARAM_SET.param_id is char[16]).
+PARAM_NAME_MAX_CHARS = 16
+
+
+class ParamError(ValueError):
+    """A parameter value that cannot be used; ``str()`` is one line naming the parameter."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ParamSpec:
+    """One row of the parameter table. ``min_value``/``max_value`` are inclusive."""
+
+    name: str
+    unit: str
+    min_value: float
+    max_value: float
+    default: float
+    description: str
+    integer: bool = False
+
+    def __post_init__(self) -> None:
+        if not (0 < len(self.name) <= PARAM_NAME_MAX_CHARS) or self.name != self.name.upper():
+            raise ValueError(f"parameter name {self.name!r} must be 1-16 upper-case characters")
+        if not self.min_value <= self.default <= self.max_value:
+            raise ValueError(f"{self.name}: default {self.default} outside [{self.min_value}, {self.max_value}]")
+
+    def check(self, value: float) -> float:
+        """The value as stored (float; integral for integer parameters), or ParamError."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamError(f"{self.name}: must be a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ParamError(f"{self.name}: must be finite, got {value}")
+        if self.integer and value != round(value):
+            raise ParamError(f"{self.name}: must be an integer, got {value:g}")
+        if not self.min_value <= value <= self.max_value:
+            raise ParamError(f"{self.name}: {value:g} {self.unit} is outside "
+                             f"[{self.min_value:g}, {self.max_value:g}] {self.unit}")
+        return value
+
+
+#: The vessel's top speed through the water at full throttle, m/s (25 kn, the simulator's
+#: small fast vessel of issue 3).
+DEFAULT_SPEED_MAX_MPS = 25.0 * KNOT_MPS
+
+PARAM_TABLE: tuple[ParamSpec, ...] = (
+    # -- navigation --------------------------------------------------------------------------
+    ParamSpec(name="CRUISE_SPEED", unit="m/s", min_value=0.5, max_value=20.0, default=15.0 * KNOT_MPS,
+              description="speed through the water in AUTO and RTL (the scenario's cruise_speed_kn)"),
+    ParamSpec(name="SPD_MAX", unit="m/s", min_value=1.0, max_value=30.0, default=DEFAULT_SPEED_MAX_MPS,
+              description="speed at full throttle: throttle feed-forward is speed / SPD_MAX"),
+    ParamSpec(name="WP_RADIUS", unit="m", min_value=1.0, max_value=1000.0, default=50.0,
+              description="a mission waypoint is reached within this distance (acceptance_radius_m)"),
+    ParamSpec(name="LOS_LOOKAHEAD_M", unit="m", min_value=5.0, max_value=2000.0, default=80.0,
+              description="LOS lookahead distance Delta along the path (Fossen 2021, sec. 12.4)"),
+    ParamSpec(name="HOLD_RADIUS", unit="m", min_value=1.0, max_value=1000.0, default=40.0,
+              description="HOLD keeps station: drift free inside this radius, steer back outside"),
+    ParamSpec(name="HOLD_SPEED", unit="m/s", min_value=0.1, max_value=10.0, default=2.0,
+              description="speed when steering back to the station in HOLD"),
+    ParamSpec(name="CHART_MARGIN_M", unit="m", min_value=0.0, max_value=2000.0, default=100.0,
+              description="heading out of the chart this close to its edge switches to HOLD"),
+    # -- heading and speed controllers -------------------------------------------------------
+    ParamSpec(name="HDG_P", unit="1/rad", min_value=0.0, max_value=50.0, default=3.0,
+              description="heading PID: rudder per radian of heading error"),
+    ParamSpec(name="HDG_I", unit="1/(rad s)", min_value=0.0, max_value=10.0, default=0.02,
+              description="heading PID: rudder per radian-second of integrated error"),
+    ParamSpec(name="HDG_D", unit="s/rad", min_value=0.0, max_value=100.0, default=8.0,
+              description="heading PID: rudder per rad/s of yaw rate (derivative on measurement)"),
+    ParamSpec(name="HDG_IMAX", unit="1", min_value=0.0, max_value=1.0, default=0.2,
+              description="heading PID: limit of the integral term, rudder units"),
+    ParamSpec(name="SPD_P", unit="s/m", min_value=0.0, max_value=10.0, default=0.2,
+              description="speed PI: throttle per m/s of speed error"),
+    ParamSpec(name="SPD_I", unit="1/m", min_value=0.0, max_value=10.0, default=0.05,
+              description="speed PI: throttle per metre of integrated speed error"),
+    ParamSpec(name="SPD_IMAX", unit="1", min_value=0.0, max_value=1.0, default=0.3,
+              description="speed PI: limit of the integral term, throttle units"),
+    # -- formation and avoidance (issue 5) ---------------------------------------------------
+    ParamSpec(name="FORM_K", unit="1/s", min_value=0.0, max_value=5.0, default=0.05,
+              description="consensus gain k of the formation law (paper eq. 23)"),
+    ParamSpec(name="FORM_SPD_MAX", unit="m/s", min_value=0.5, max_value=30.0, default=DEFAULT_SPEED_MAX_MPS,
+              description="bound on a follower's commanded speed"),
+    ParamSpec(name="APF_K_ATT", unit="1", min_value=0.0, max_value=100.0, default=1.0,
+              description="APF attraction gain toward the slot (paper eq. 24-25)"),
+    ParamSpec(name="APF_BETA", unit="1", min_value=0.0, max_value=1e9, default=1e6,
+              description="APF repulsion gain beta (paper eq. 26-27)"),
+    ParamSpec(name="APF_RHO0", unit="m", min_value=1.0, max_value=5000.0, default=200.0,
+              description="APF influence distance rho0 (the paper's sensing range)"),
+    ParamSpec(name="APF_VBETA", unit="1", min_value=0.0, max_value=1e9, default=1e6,
+              description="virtual obstacle repulsion gain (paper eq. 29-31)"),
+    ParamSpec(name="APF_VRHO0", unit="m", min_value=1.0, max_value=5000.0, default=100.0,
+              description="virtual obstacle influence distance"),
+    ParamSpec(name="PEER_SAFE_DIST", unit="m", min_value=0.0, max_value=2000.0, default=60.0,
+              description="peers closer than this repel each other"),
+    # -- timeouts and failsafes --------------------------------------------------------------
+    ParamSpec(name="SIM_TIMEOUT_S", unit="s", min_value=0.2, max_value=60.0, default=3.0,
+              description="no simulator state for this long (wall clock): neutral controls"),
+    ParamSpec(name="GCS_TIMEOUT_S", unit="s", min_value=1.0, max_value=600.0, default=5.0,
+              description="ground station unheard this long (wall clock): GCS failsafe"),
+    ParamSpec(name="PEER_TIMEOUT_S", unit="s", min_value=0.2, max_value=60.0, default=3.0,
+              description="a peer unheard this long (vessel clock) is stale"),
+    ParamSpec(name="FS_GCS_ACTION", unit="enum", min_value=0, max_value=1, default=0, integer=True,
+              description="GCS failsafe: 0 carry on with the mission, 1 HOLD"),
+)
+
+PARAM_SPECS: Mapping[str, ParamSpec] = MappingProxyType({p.name: p for p in PARAM_TABLE})
+
+
+def _check_combination(values: Mapping[str, float]) -> None:
+    """Rules between parameters (raise ParamError naming the first parameter involved)."""
+    speed_max = values["SPD_MAX"]
+    for name in ("CRUISE_SPEED", "FORM_SPD_MAX", "HOLD_SPEED"):
+        if values[name] > speed_max:
+            raise ParamError(f"{name}: {values[name]:g} m/s exceeds SPD_MAX = {speed_max:g} m/s")
+    if values["FORM_SPD_MAX"] < values["CRUISE_SPEED"]:
+        raise ParamError(f"FORM_SPD_MAX: {values['FORM_SPD_MAX']:g} m/s is below CRUISE_SPEED = "
+                         f"{values['CRUISE_SPEED']:g} m/s: followers could never catch up")
+    if values["APF_VRHO0"] > values["APF_RHO0"]:
+        raise ParamError(f"APF_VRHO0: {values['APF_VRHO0']:g} m exceeds APF_RHO0 = {values['APF_RHO0']:g} m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Params:
+    """The values in force, by name; immutable, always valid. Build with :meth:`defaults` and
+    :meth:`with_values`."""
+
+    values: Mapping[str, float] = field(default_factory=lambda: MappingProxyType(
+        {p.name: float(p.default) for p in PARAM_TABLE}))
+
+    def __post_init__(self) -> None:
+        if set(self.values) != set(PARAM_SPECS):
+            missing = sorted(set(PARAM_SPECS) - set(self.values)) or sorted(set(self.values) - set(PARAM_SPECS))
+            raise ParamError(f"{missing[0]}: parameter set incomplete or unknown")
+        for name, value in self.values.items():
+            PARAM_SPECS[name].check(value)
+        _check_combination(self.values)
+        object.__setattr__(self, "values", MappingProxyType(dict(self.values)))
+
+    @classmethod
+    def defaults(cls) -> "Params":
+        return cls()
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def with_values(self, changes: Mapping[str, float]) -> "Params":
+        """A copy with ``changes`` applied, all checked together; raises ParamError (an
+        unknown name, a value out of range, a broken combination)."""
+        merged = dict(self.values)
+        for name, value in changes.items():
+            spec = PARAM_SPECS.get(name)
+            if spec is None:
+                raise ParamError(f"{name}: no such parameter")
+            merged[name] = spec.check(value)
+        return Params(values=merged)
+
+    def index_of(self, name: str) -> int:
+        return _INDEX[name]
+
+
+_INDEX: Mapping[str, int] = MappingProxyType({p.name: i for i, p in enumerate(PARAM_TABLE)})
+
+
+def params_for_vessel(scenario: Scenario, *, overrides: Mapping[str, float] | None = None) -> Params:
+    """Defaults, then the scenario's mission and ``[params]``, then persisted ``overrides``.
+
+    A bad scenario value raises :class:`ScenarioError` naming the scenario key; bad persisted
+    overrides raise :class:`ParamError` (the caller decides what to do with a damaged file)."""
+    base = {"CRUISE_SPEED": scenario.mission.cruise_speed_mps, "WP_RADIUS": scenario.mission.acceptance_radius_m}
+    try:
+        params = Params.defaults().with_values(base)
+    except ParamError as exc:
+        raise ScenarioError(scenario.path, "mission", str(exc)) from None
+    try:
+        params = params.with_values(dict(scenario.params))
+    except ParamError as exc:
+        name = str(exc).split(":", 1)[0]
+        raise ScenarioError(scenario.path, f"params.{name}", str(exc).split(": ", 1)[-1]) from None
+    if overrides:
+        params = params.with_values(overrides)
+    return params

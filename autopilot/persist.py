@@ -1,0 +1,108 @@
+"""The vessel's state directory: the last accepted mission and the parameters a ground station
+set, written atomically so that a SIGKILL at any moment leaves either the old file or the new
+one, never a torn one.
+
+Atomic write (POSIX rename semantics): write a temporary file in the same directory, flush and
+``fsync`` it, ``os.replace`` it over the target, then ``fsync`` the directory so the rename
+itself is durable.
+
+Files: ``mission.json`` (``{"version": 1, "items": [...]}``, the MAVLink mission items as
+received, item 0 home) and ``params.json`` (``{"version": 1, "params": {NAME: value}}``, only
+the values set with PARAM_SET; the defaults and the scenario's ``[params]`` come first).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+FORMAT_VERSION = 1
+MISSION_FILE = "mission.json"
+PARAMS_FILE = "params.json"
+
+
+class StateFileError(ValueError):
+    """A state file that exists but cannot be used (one line naming the file)."""
+
+
+def atomic_write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` atomically (temp + fsync + os.replace + dir fsync)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=1, sort_keys=True)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def read_json(path: Path) -> Any | None:
+    """The parsed file, or None when it does not exist; StateFileError when unreadable."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StateFileError(f"{path}: cannot be read ({exc})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise StateFileError(f"{path}: is not valid JSON ({exc})") from None
+
+
+@dataclass(frozen=True, kw_only=True)
+class StateDir:
+    """One vessel's state directory."""
+
+    path: Path
+
+    @property
+    def mission_path(self) -> Path:
+        return self.path / MISSION_FILE
+
+    @property
+    def params_path(self) -> Path:
+        return self.path / PARAMS_FILE
+
+    def save_mission(self, items: list[dict[str, Any]]) -> None:
+        atomic_write_json(self.mission_path, {"version": FORMAT_VERSION, "items": items})
+
+    def load_mission(self) -> list[dict[str, Any]] | None:
+        """The stored items, or None if there is no mission file."""
+        data = read_json(self.mission_path)
+        if data is None:
+            return None
+        if not isinstance(data, dict) or data.get("version") != FORMAT_VERSION or not isinstance(
+                data.get("items"), list):
+            raise StateFileError(f"{self.mission_path}: not a version-{FORMAT_VERSION} mission file")
+        return data["items"]
+
+    def save_params(self, overrides: Mapping[str, float]) -> None:
+        atomic_write_json(self.params_path, {"version": FORMAT_VERSION, "params": dict(overrides)})
+
+    def load_params(self) -> dict[str, float]:
+        """The stored PARAM_SET values ({} if there is no file)."""
+        data = read_json(self.params_path)
+        if data is None:
+            return {}
+        params = data.get("params") if isinstance(data, dict) else None
+        if data.get("version") != FORMAT_VERSION or not isinstance(params, dict) or not all(
+                isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
+                for k, v in params.items()):
+            raise StateFileError(f"{self.params_path}: not a version-{FORMAT_VERSION} parameter file")
+        return {k: float(v) for k, v in params.items()}

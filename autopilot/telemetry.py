@@ -1,0 +1,129 @@
+"""The vessel's telemetry: the contract's streams, their rates on the vessel's clock, and the
+MAVLink messages built from SI state (degE7, cm/s, cdeg and ms appear only here).
+
+Streams (shared/CONTRACT.md, "MAVLink endpoints"): HEARTBEAT 1 Hz, SYS_STATUS 1 Hz,
+GLOBAL_POSITION_INT 5 Hz, ATTITUDE 5 Hz, VFR_HUD 2 Hz, MISSION_CURRENT 1 Hz. The clock is
+simulation time while the simulator runs (so rates scale with ``--speedup``) and wall time
+otherwise; :class:`StreamSchedule` is told which and restarts its deadlines when it changes.
+
+Frames: HIL/MAVLink NED — yaw and heading clockwise from north, vx north, vy east.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.hil import NavState
+
+#: stream -> period in seconds of the vessel's clock
+STREAM_PERIODS_S = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "GLOBAL_POSITION_INT": 0.2,
+    "ATTITUDE": 0.2,
+    "VFR_HUD": 0.5,
+    "MISSION_CURRENT": 1.0,
+}
+#: The peer link's own stream: this vessel's GLOBAL_POSITION_INT to the other vessels (>= 5 Hz).
+PEER_PERIOD_S = 0.2
+
+#: SYS_STATUS sensor bits: GPS, heading (3-D mag stands in), yaw and x/y control, motor outputs.
+SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+           | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+NAV_SENSORS = mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+#: The version this vessel reports in AUTOPILOT_VERSION (major.minor.patch, FIRMWARE_VERSION_TYPE_DEV).
+FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 0
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT)
+
+
+@dataclass(kw_only=True)
+class StreamSchedule:
+    """Deadlines per stream on one clock; :meth:`due` returns the streams to send now."""
+
+    periods_s: dict[str, float] = field(default_factory=lambda: dict(STREAM_PERIODS_S))
+    clock: str = "wall"  # "wall" or "sim"
+    _next_s: dict[str, float] = field(default_factory=dict)
+
+    def use_clock(self, clock: str) -> None:
+        """Switch clocks (sim <-> wall): every stream is due at once on the new one."""
+        if clock != self.clock:
+            self.clock = clock
+            self._next_s.clear()
+
+    def due(self, now_s: float) -> list[str]:
+        out = []
+        for name, period in self.periods_s.items():
+            nxt = self._next_s.get(name)
+            if nxt is None or now_s >= nxt or now_s < nxt - 2 * period:  # (clock went back: restart)
+                out.append(name)
+                # keep the grid (no drift) unless far behind
+                self._next_s[name] = now_s + period if nxt is None or now_s - nxt > period else nxt + period
+        return out
+
+
+def time_boot_ms(time_s: float) -> int:
+    return int(max(0, min(2**32 - 1, round(time_s * 1000.0))))
+
+
+def _cdeg(angle_rad: float) -> int:
+    return int(round(math.degrees(angle_rad) * 100.0)) % 36000
+
+
+def global_position_int(nav: NavState, *, time_s: float) -> mavlink.MAVLink_message:
+    vx = max(-32768, min(32767, int(round(nav.vel_xy_mps[1] * 100.0))))
+    vy = max(-32768, min(32767, int(round(nav.vel_xy_mps[0] * 100.0))))
+    return mavlink.MAVLink_global_position_int_message(
+        time_boot_ms(time_s), int(round(nav.lat_deg * 1e7)), int(round(nav.lon_deg * 1e7)), 0, 0, vx, vy, 0,
+        _cdeg(nav.heading_rad))
+
+
+def attitude(nav: NavState, *, time_s: float) -> mavlink.MAVLink_message:
+    yaw = math.atan2(math.sin(nav.heading_rad), math.cos(nav.heading_rad))
+    return mavlink.MAVLink_attitude_message(time_boot_ms(time_s), 0.0, 0.0, yaw, 0.0, 0.0, nav.yaw_rate_radps)
+
+
+def vfr_hud(nav: NavState, *, throttle: float) -> mavlink.MAVLink_message:
+    heading_deg = int(round(math.degrees(nav.heading_rad))) % 360
+    return mavlink.MAVLink_vfr_hud_message(nav.water_speed_mps, nav.speed_mps, heading_deg,
+                                           int(round(max(0.0, min(1.0, abs(throttle))) * 100.0)), 0.0, 0.0)
+
+
+def sys_status(*, nav_healthy: bool) -> mavlink.MAVLink_message:
+    health = SENSORS if nav_healthy else SENSORS & ~NAV_SENSORS
+    return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+
+
+def heartbeat(*, custom_mode: int, base_mode: int, system_status: int) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                             base_mode, custom_mode, system_status, 3)
+
+
+def mission_current(*, seq: int, total: int, state: int, in_auto: bool) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_mission_current_message(seq, total, state, 1 if in_auto else 0)
+
+
+def home_position(*, lat_deg: float, lon_deg: float, xy_m: tuple[float, float], time_s: float) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_home_position_message(
+        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), 0, xy_m[1], xy_m[0], 0.0, [1.0, 0.0, 0.0, 0.0],
+        0.0, 0.0, 0.0, int(time_s * 1e6))
+
+
+def autopilot_version(*, sysid: int) -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_autopilot_version_message(
+        CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, sysid)
+
+
+def statustext_chunks(severity: int, text: str, *, chunk_id: int) -> list[mavlink.MAVLink_message]:
+    """STATUSTEXT: up to 50 characters per message; longer texts are split into chunks sharing
+    ``id`` (MAVLink 2's chunking; ``id`` 0 for a single message)."""
+    data = text.encode("ascii", errors="replace")
+    if len(data) <= 50:
+        return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
+    chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
+    return [mavlink.MAVLink_statustext_message(severity, c, chunk_id, i) for i, c in enumerate(chunks)]
