@@ -203,6 +203,20 @@ class MavEndpoint(asyncio.DatagramProtocol):
         if self._tlog is not None:
             self._tlog.write(frame)
 
+    def send_together(self, msgs: list[mavlink.MAVLink_message], addr: Address | None = None) -> None:
+        """Encode ``msgs`` in order (one sequence number each) and send them in ONE datagram
+        (a receiver's parser returns them in order, as it does for ArduPilot's batched UDP
+        output): one system call and one wake-up of the receiver instead of one per message."""
+        dest = addr or self.default_remote or self.last_remote
+        frames = [msg.pack(self.mav) for msg in msgs]
+        if dest is None or self._transport is None or not frames:
+            return
+        self._transport.sendto(b"".join(frames), dest)
+        self.stats.messages_out += len(frames)
+        if self._tlog is not None:
+            for frame in frames:
+                self._tlog.write(frame)
+
     def send_to_all(self, msg: mavlink.MAVLink_message, addrs: list[Address]) -> None:
         """Encode once (one sequence number, as a broadcast) and send to every address."""
         if self._transport is None or not addrs:
