@@ -1,0 +1,608 @@
+"""The ground station: an asyncio MAVLink client of the fleet over :class:`autopilot.link.MavEndpoint`.
+
+It discovers vessels by their HEARTBEAT (component 1, an autopilot), keeps each one's latest
+telemetry (:class:`VesselTelemetry`), records each one's traffic to ``vessel-<sysid>.tlog``, and
+speaks the client side of the MAVLink services (REFERENCE.md, "Mission protocol", "Commands"):
+
+- mission upload: ``MISSION_COUNT`` -> answer every ``MISSION_REQUEST_INT`` (or the deprecated
+  ``MISSION_REQUEST``) for any ``seq``, in any order -> ``MISSION_ACK``; the last message is sent
+  again after each silent timeout (the specification's 1500 ms), at most 5 times in a row, then
+  the transfer is cancelled (``MISSION_ACK`` MAV_MISSION_OPERATION_CANCELLED to the vehicle);
+- mission download (``MISSION_REQUEST_LIST`` -> ``MISSION_COUNT`` -> ``MISSION_REQUEST_INT``
+  each -> ``MISSION_ITEM_INT`` -> our ``MISSION_ACK``) and clear (``MISSION_CLEAR_ALL``);
+- commands: ``COMMAND_LONG`` sent again about every 0.5 s without an answer, 3 retries, with
+  ``confirmation`` counting the attempts; ``COMMAND_ACK`` MAV_RESULT_ACCEPTED is success, any
+  other final result raises :class:`Refused`, MAV_RESULT_IN_PROGRESS extends the wait.
+
+Vessels speak as ArduPilot Rover boats (CONTRACT.md): modes are Rover's ``custom_mode`` numbers
+(:data:`ROVER_MODES`), mission item 0 is home and ``time_boot_ms`` of their telemetry is the
+simulation's time. Who to send to: the address given for the sysid (the launcher knows each
+vessel's port), else where that vessel's heartbeats come from (as QGroundControl does), else the
+endpoint's remote (``udpout:``).
+
+No blocking call in the event loop: replies are routed from ``datagram_received`` to the waiting
+transaction through a queue subscribed *before* the request is sent; every wait is bounded by
+``asyncio.timeout``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import Callable, Collection, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.link import Address, MavEndpoint, TlogWriter
+from autopilot.missionfile import Mission, MissionItem, item_from_message, item_message
+
+#: ArduPilot Rover's ``custom_mode`` numbers (REFERENCE.md, "ArduPilot Rover modes")
+ROVER_MODES: dict[int, str] = {
+    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE",
+    9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED",
+}
+MODE_NUMBERS: dict[str, int] = {name: number for number, name in ROVER_MODES.items()}
+VESSEL_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+STATUSTEXT_CHARS = 50
+#: below this speed over ground the course is the heading (GLOBAL_POSITION_INT hdg), m/s
+COURSE_MIN_SPEED_MPS = 0.05
+#: NAMED_VALUE_FLOAT name under which a follower may report its own slot error, metres
+SLOT_ERROR_VALUE_NAME = "SLOT_ERR"
+SEVERITY_NAMES = {v: k.removeprefix("MAV_SEVERITY_") for k, v in vars(mavlink).items()
+                  if k.startswith("MAV_SEVERITY_") and isinstance(v, int)}
+
+
+def mode_name(custom_mode: int | None) -> str:
+    """Rover's name of a ``custom_mode`` ("MODE(n)" for a number Rover does not have)."""
+    if custom_mode is None:
+        return "-"
+    return ROVER_MODES.get(custom_mode, f"MODE({custom_mode})")
+
+
+class GcsError(Exception):
+    """A ground-station operation that did not succeed; ``str()`` is one line."""
+
+
+class Refused(GcsError):
+    """The vessel answered no (a MISSION_ACK error or a COMMAND_ACK other than ACCEPTED)."""
+
+    def __init__(self, sysid: int, what: str, result: str) -> None:
+        self.sysid, self.what, self.result = sysid, what, result
+        super().__init__(f"vessel {sysid} refused {what}: {result}")
+
+
+class NoResponse(GcsError):
+    """The vessel did not answer within the timeouts and retries."""
+
+
+class VesselNotFound(GcsError):
+    """No heartbeat from the vessel (or from any vessel) in time."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class GcsParams:
+    """The ground station's identity, timeouts and retries."""
+
+    sysid: int = 255  # the usual GCS system id (QGroundControl, MAVProxy)
+    compid: int = mavlink.MAV_COMP_ID_MISSIONPLANNER
+    heartbeat_period_s: float = 1.0  # our own HEARTBEAT, 1 Hz by convention
+    vessel_lost_s: float = 5.0  # a vessel is lost after this long without its heartbeat (4-5 missed)
+    mission_timeout_s: float = 1.5  # the mission protocol's default timeout
+    mission_retries: int = 5  # the mission protocol's retry limit
+    command_timeout_s: float = 0.5  # between COMMAND_LONG attempts (MAVSDK: about 0.5 s)
+    command_retries: int = 3
+    command_in_progress_s: float = 10.0  # how long MAV_RESULT_IN_PROGRESS may keep us waiting
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.sysid <= 255 or not 0 <= self.compid <= 255:
+            raise ValueError(f"sysid must be 1-255 and compid 0-255, got {self.sysid}, {self.compid}")
+        for name in ("heartbeat_period_s", "vessel_lost_s", "mission_timeout_s", "command_timeout_s",
+                     "command_in_progress_s"):
+            value = getattr(self, name)
+            if not (value > 0.0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be a positive number of seconds, got {value}")
+        if self.mission_retries < 0 or self.command_retries < 0:
+            raise ValueError("retries must be >= 0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StatusEvent:
+    """A STATUSTEXT a vessel sent: ``time_s`` is the vessel's simulation time when it arrived
+    (its latest ``time_boot_ms``; None before any telemetry), ``wall_s`` the Unix time."""
+
+    sysid: int
+    time_s: float | None
+    wall_s: float
+    severity: int
+    text: str
+
+    @property
+    def severity_name(self) -> str:
+        return SEVERITY_NAMES.get(self.severity, str(self.severity))
+
+
+@dataclass(kw_only=True)
+class VesselTelemetry:
+    """What the ground station knows of one vessel, from its latest messages.
+
+    Positions WGS84 degrees; ``course_rad`` clockwise from north (GLOBAL_POSITION_INT ``hdg``,
+    else the velocity's direction), ``speed_mps`` over ground; ``time_s`` the vessel's clock
+    (``time_boot_ms``: simulation time). ``heartbeat_monotonic_s`` is this process's clock."""
+
+    sysid: int
+    address: Address | None = None
+    heartbeat_monotonic_s: float = -math.inf
+    vehicle_type: int | None = None
+    custom_mode: int | None = None
+    armed: bool = False
+    system_status: int | None = None
+    time_s: float | None = None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    course_rad: float | None = None
+    speed_mps: float | None = None
+    mission_seq: int | None = None
+    mission_total: int | None = None
+    mission_state: int | None = None
+    reached_seqs: set[int] = field(default_factory=set)
+    events: list[StatusEvent] = field(default_factory=list)
+    #: a follower's own slot error, metres, if it sends NAMED_VALUE_FLOAT "SLOT_ERR"
+    reported_slot_error_m: float | None = None
+
+    @property
+    def mode(self) -> str:
+        return mode_name(self.custom_mode)
+
+    def age_s(self, now_monotonic_s: float) -> float:
+        """Seconds since the last heartbeat."""
+        return now_monotonic_s - self.heartbeat_monotonic_s
+
+
+class GroundStation:
+    """A MAVLink ground station on one UDP socket; open with :meth:`open`, close with
+    :meth:`close` (or ``async with``). Run :meth:`heartbeat_loop` in the owner's TaskGroup so
+    the vessels see a ground station (and, on ``udpout:``, know where to send)."""
+
+    def __init__(self, *, params: GcsParams, vessel_addrs: dict[int, Address], tlog_dir: Path | None,
+                 on_event: Callable[[StatusEvent], None] | None) -> None:
+        self.params = params
+        self.link: MavEndpoint | None = None
+        self.vessels: dict[int, VesselTelemetry] = {}
+        self.events: list[StatusEvent] = []
+        self._vessel_addrs = dict(vessel_addrs)
+        self._tlog_dir = tlog_dir
+        self._tlogs: dict[int, TlogWriter] = {}
+        self._on_event = on_event
+        self._subscriptions: list[tuple[int, frozenset[str], asyncio.Queue]] = []
+        self._seen = asyncio.Event()
+        self._chunks: dict[tuple[int, int], dict[int, str]] = {}
+
+    # -- life cycle ---------------------------------------------------------------------------
+    @classmethod
+    async def open(
+        cls,
+        *,
+        local_addr: Address | None = None,
+        remote_addr: Address | None = None,
+        vessel_addrs: dict[int, Address] | None = None,
+        tlog_dir: Path | None = None,
+        on_event: Callable[[StatusEvent], None] | None = None,
+        params: GcsParams = GcsParams(),
+    ) -> "GroundStation":
+        """Bind ``local_addr`` (``udpin:``; an ephemeral loopback port if None) and, for
+        ``udpout:``, send to ``remote_addr``. ``vessel_addrs`` fixes where commands to a sysid
+        go; ``tlog_dir`` gets ``vessel-<sysid>.tlog`` per vessel; ``on_event`` is called with
+        every STATUSTEXT as it arrives. Raises OSError if the port cannot be bound."""
+        gcs = cls(params=params, vessel_addrs=vessel_addrs or {}, tlog_dir=tlog_dir, on_event=on_event)
+        gcs.link = await MavEndpoint.open(sysid=params.sysid, compid=params.compid, local_addr=local_addr,
+                                          remote_addr=remote_addr, on_message=gcs._handle, name="gcs")
+        return gcs
+
+    async def close(self) -> None:
+        if self.link is not None:
+            self.link.close()
+            await self.link.wait_closed()
+        for tlog in self._tlogs.values():
+            tlog.close()
+        self._tlogs.clear()
+
+    async def __aenter__(self) -> "GroundStation":
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def heartbeat_loop(self) -> None:
+        """Send our HEARTBEAT (MAV_TYPE_GCS) at 1 Hz to every vessel heard or given an address
+        (and to the ``udpout:`` remote): they answer whoever sends, so this is also how a vessel
+        learns where to stream."""
+        while True:
+            if self.link is not None:
+                self.send_heartbeat()
+            await asyncio.sleep(self.params.heartbeat_period_s)
+
+    def send_heartbeat(self) -> None:
+        """One HEARTBEAT (MAV_TYPE_GCS), encoded once, to every address; recorded in each
+        vessel's tlog."""
+        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                               mavlink.MAV_STATE_ACTIVE, 3)
+        targets = {s: self._address_of(s) for s in set(self.vessels) | set(self._vessel_addrs)}
+        addrs = {a for a in targets.values() if a is not None}
+        if self.link.default_remote is not None:
+            addrs.add(self.link.default_remote)
+        if not addrs:
+            return
+        self.link.send_to_all(hb, sorted(addrs))
+        for sysid, addr in targets.items():
+            if addr is not None:
+                self._tlog(sysid, hb.get_msgbuf())
+
+    # -- discovery ----------------------------------------------------------------------------
+    def alive(self, now_monotonic_s: float | None = None) -> list[int]:
+        """Sysids whose heartbeat is fresh, in order."""
+        now = time.monotonic() if now_monotonic_s is None else now_monotonic_s
+        return sorted(s for s, v in self.vessels.items() if v.age_s(now) <= self.params.vessel_lost_s)
+
+    async def wait_for_vessels(self, sysids: Collection[int], *, timeout_s: float) -> None:
+        """Wait until every sysid in ``sysids`` has sent a heartbeat; raises
+        :class:`VesselNotFound` naming the missing ones."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                while not set(sysids) <= set(self.alive()):
+                    self._seen.clear()
+                    await self._seen.wait()
+        except TimeoutError:
+            missing = sorted(set(sysids) - set(self.alive()))
+            raise VesselNotFound(f"no heartbeat from vessel(s) {', '.join(map(str, missing))} "
+                                 f"within {timeout_s:g} s") from None
+
+    async def discover(self, *, timeout_s: float, settle_s: float = 2.2) -> list[int]:
+        """Wait for the first vessel, then ``settle_s`` more (two heartbeat periods) for the
+        rest; returns the sysids seen. Raises :class:`VesselNotFound` if none in ``timeout_s``."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                while not self.alive():
+                    self._seen.clear()
+                    await self._seen.wait()
+        except TimeoutError:
+            raise VesselNotFound(f"no vessel heartbeat within {timeout_s:g} s") from None
+        await asyncio.sleep(settle_s)
+        return self.alive()
+
+    # -- receiving ----------------------------------------------------------------------------
+    def _handle(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        sysid = msg.get_srcSystem()
+        if msg.get_srcComponent() != VESSEL_COMPID or sysid == self.params.sysid:
+            return  # another ground station, a camera, ourselves: not a vessel
+        mtype = msg.get_type()
+        vessel = self.vessels.get(sysid)
+        if vessel is None:
+            if mtype != "HEARTBEAT" or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                return  # vessels are discovered by an autopilot's heartbeat
+            vessel = self.vessels[sysid] = VesselTelemetry(sysid=sysid)
+        self._tlog(sysid, msg.get_msgbuf())
+        self._update(vessel, msg, addr)
+        for want_sysid, types, queue in self._subscriptions:
+            if want_sysid == sysid and mtype in types:
+                queue.put_nowait(msg)
+
+    def _update(self, v: VesselTelemetry, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT":
+            v.heartbeat_monotonic_s = time.monotonic()
+            v.address = addr
+            v.vehicle_type, v.custom_mode, v.system_status = msg.type, msg.custom_mode, msg.system_status
+            v.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._seen.set()
+        elif mtype == "GLOBAL_POSITION_INT":
+            v.time_s = msg.time_boot_ms * 1e-3
+            v.lat_deg, v.lon_deg = msg.lat * 1e-7, msg.lon * 1e-7
+            vn_mps, ve_mps = msg.vx * 0.01, msg.vy * 0.01
+            v.speed_mps = math.hypot(vn_mps, ve_mps)
+            if v.speed_mps > COURSE_MIN_SPEED_MPS:  # course over ground, as the slots are defined
+                v.course_rad = math.atan2(ve_mps, vn_mps) % (2.0 * math.pi)
+            elif msg.hdg != 65535:  # nearly stopped: the heading
+                v.course_rad = math.radians(msg.hdg * 0.01)
+        elif mtype == "MISSION_CURRENT":
+            v.mission_seq, v.mission_total = msg.seq, msg.total
+            v.mission_state = getattr(msg, "mission_state", None)
+        elif mtype == "MISSION_ITEM_REACHED":
+            v.reached_seqs.add(msg.seq)
+        elif mtype == "NAMED_VALUE_FLOAT" and msg.name.rstrip("\x00") == SLOT_ERROR_VALUE_NAME:
+            v.reported_slot_error_m = float(msg.value) if math.isfinite(msg.value) else None
+        elif mtype == "STATUSTEXT":
+            text = self._statustext(v.sysid, msg)
+            if text is None:
+                return  # a chunk of a longer text: wait for the rest
+            event = StatusEvent(sysid=v.sysid, time_s=v.time_s, wall_s=time.time(), severity=msg.severity,
+                                text=text)
+            v.events.append(event)
+            self.events.append(event)
+            if self._on_event is not None:
+                self._on_event(event)
+
+    def _statustext(self, sysid: int, msg: mavlink.MAVLink_statustext_message) -> str | None:
+        """The whole text of a STATUSTEXT, or None while chunks of it are missing (MAVLink 2
+        chunking: chunks share a non-zero ``id``; the last one is shorter than 50 characters)."""
+        text = msg.text.rstrip("\x00")
+        chunk_id = getattr(msg, "id", 0)
+        if not chunk_id:
+            return text
+        parts = self._chunks.setdefault((sysid, chunk_id), {})
+        parts[getattr(msg, "chunk_seq", 0)] = text
+        if len(text) >= STATUSTEXT_CHARS:
+            return None
+        del self._chunks[(sysid, chunk_id)]
+        return "".join(parts[k] for k in sorted(parts))
+
+    @contextlib.contextmanager
+    def _subscribe(self, sysid: int, types: Collection[str]) -> Iterator[asyncio.Queue]:
+        """A queue of the vessel's messages of these types, from now until the block ends."""
+        entry = (sysid, frozenset(types), asyncio.Queue())
+        self._subscriptions.append(entry)
+        try:
+            yield entry[2]
+        finally:
+            self._subscriptions.remove(entry)
+
+    async def _next_for_us(self, queue: asyncio.Queue, *, timeout_s: float, mission_type: int | None = None,
+                           accept: Callable[[mavlink.MAVLink_message], bool] = lambda m: True,
+                           ) -> mavlink.MAVLink_message:
+        """The next message addressed to us (or broadcast) that ``accept`` takes, within
+        ``timeout_s``; raises TimeoutError."""
+        async with asyncio.timeout(timeout_s):
+            while True:
+                msg = await queue.get()
+                target_sys = getattr(msg, "target_system", 0)
+                target_comp = getattr(msg, "target_component", 0)
+                if target_sys not in (0, self.params.sysid) or target_comp not in (0, self.params.compid):
+                    continue  # another ground station's transaction
+                if mission_type is not None and getattr(msg, "mission_type", 0) != mission_type:
+                    continue
+                if accept(msg):
+                    return msg
+
+    # -- sending ------------------------------------------------------------------------------
+    def _address_of(self, sysid: int) -> Address | None:
+        if sysid in self._vessel_addrs:
+            return self._vessel_addrs[sysid]
+        vessel = self.vessels.get(sysid)
+        if vessel is not None and vessel.address is not None:
+            return vessel.address
+        return self.link.default_remote if self.link is not None else None
+
+    def send(self, sysid: int, msg: mavlink.MAVLink_message) -> None:
+        """Send to a vessel (and record it in that vessel's tlog)."""
+        if self.link is None:
+            raise GcsError("the ground station is closed")
+        addr = self._address_of(sysid)
+        if addr is None:
+            raise VesselNotFound(f"no address for vessel {sysid}: no heartbeat seen from it")
+        self.link.send(msg, addr)
+        self._tlog(sysid, msg.get_msgbuf())
+
+    def _tlog(self, sysid: int, frame: bytes) -> None:
+        if self._tlog_dir is None:
+            return
+        writer = self._tlogs.get(sysid)
+        if writer is None:
+            writer = self._tlogs[sysid] = TlogWriter(self._tlog_dir / f"vessel-{sysid}.tlog")
+        writer.write(bytes(frame))
+
+    def flush_tlogs(self) -> None:
+        for tlog in self._tlogs.values():
+            tlog.flush()
+
+    # -- mission protocol ---------------------------------------------------------------------
+    async def upload_mission(self, sysid: int, items: Sequence[MissionItem],
+                             *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
+        """Upload ``items`` (seq 0..n-1, item 0 home) to a vessel. Returns when it answers
+        MAV_MISSION_ACCEPTED; raises :class:`Refused` (an error MISSION_ACK) or
+        :class:`NoResponse` (after the retries; the transfer is then cancelled)."""
+        if [it.seq for it in items] != list(range(len(items))):
+            raise ValueError("mission items must be numbered 0, 1, 2, ...")
+        p = self.params
+        with self._subscribe(sysid, ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")) as queue:
+            last: mavlink.MAVLink_message = mavlink.MAVLink_mission_count_message(
+                sysid, VESSEL_COMPID, len(items), mission_type)
+            self.send(sysid, last)
+            silent = 0
+            while True:
+                try:
+                    msg = await self._next_for_us(queue, timeout_s=p.mission_timeout_s, mission_type=mission_type)
+                except TimeoutError:
+                    silent += 1
+                    if silent > p.mission_retries:
+                        self.send(sysid, mavlink.MAVLink_mission_ack_message(
+                            sysid, VESSEL_COMPID, mavlink.MAV_MISSION_OPERATION_CANCELLED, mission_type))
+                        raise NoResponse(f"vessel {sysid}: mission upload timed out after {p.mission_retries} "
+                                         f"retries of {last.get_type()}") from None
+                    self.send(sysid, last)
+                    continue
+                silent = 0
+                if msg.get_type() == "MISSION_ACK":
+                    if msg.type == mavlink.MAV_MISSION_ACCEPTED:
+                        vessel = self.vessels.get(sysid)
+                        if vessel is not None and mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+                            vessel.reached_seqs.clear()  # a new mission: nothing of it reached yet
+                            vessel.mission_state = None
+                        return
+                    raise Refused(sysid, "the mission", _enum_name("MAV_MISSION_RESULT", msg.type))
+                if not 0 <= msg.seq < len(items):
+                    continue  # a request for an item we never offered: the vehicle's own error
+                last = item_message(items[msg.seq], target_system=sysid, target_component=VESSEL_COMPID,
+                                    as_int=msg.get_type() == "MISSION_REQUEST_INT", mission_type=mission_type)
+                self.send(sysid, last)
+
+    async def download_mission(self, sysid: int,
+                               *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> Mission:
+        """The vessel's mission (item 0 home); raises :class:`NoResponse` or :class:`Refused`."""
+        p = self.params
+        with self._subscribe(sysid, ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK")) as queue:
+            request: mavlink.MAVLink_message = mavlink.MAVLink_mission_request_list_message(
+                sysid, VESSEL_COMPID, mission_type)
+            msg = await self._exchange(sysid, queue, request, lambda m: m.get_type() in ("MISSION_COUNT", "MISSION_ACK"),
+                                       timeout_s=p.mission_timeout_s, retries=p.mission_retries,
+                                       mission_type=mission_type, what="the mission count")
+            if msg.get_type() == "MISSION_ACK":
+                raise Refused(sysid, "the mission download", _enum_name("MAV_MISSION_RESULT", msg.type))
+            items: list[MissionItem] = []
+            for seq in range(msg.count):
+                request = mavlink.MAVLink_mission_request_int_message(sysid, VESSEL_COMPID, seq, mission_type)
+                item_msg = await self._exchange(
+                    sysid, queue, request, lambda m, seq=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq,
+                    timeout_s=p.mission_timeout_s, retries=p.mission_retries, mission_type=mission_type,
+                    what=f"mission item {seq}")
+                try:
+                    items.append(item_from_message(item_msg))
+                except ValueError as exc:
+                    self.send(sysid, mavlink.MAVLink_mission_ack_message(
+                        sysid, VESSEL_COMPID, mavlink.MAV_MISSION_UNSUPPORTED, mission_type))
+                    raise GcsError(f"vessel {sysid}: mission item {seq} cannot be read: {exc}") from None
+            self.send(sysid, mavlink.MAVLink_mission_ack_message(
+                sysid, VESSEL_COMPID, mavlink.MAV_MISSION_ACCEPTED, mission_type))
+            return tuple(items)
+
+    async def clear_mission(self, sysid: int, *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
+        """MISSION_CLEAR_ALL; raises :class:`NoResponse` or :class:`Refused`."""
+        p = self.params
+        with self._subscribe(sysid, ("MISSION_ACK",)) as queue:
+            msg = await self._exchange(sysid, queue, mavlink.MAVLink_mission_clear_all_message(
+                sysid, VESSEL_COMPID, mission_type), lambda m: True, timeout_s=p.mission_timeout_s,
+                retries=p.mission_retries, mission_type=mission_type, what="the mission clear")
+        if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+            raise Refused(sysid, "clearing the mission", _enum_name("MAV_MISSION_RESULT", msg.type))
+
+    async def _exchange(self, sysid: int, queue: asyncio.Queue, request: mavlink.MAVLink_message,
+                        accept: Callable[[mavlink.MAVLink_message], bool], *, timeout_s: float, retries: int,
+                        mission_type: int | None, what: str) -> mavlink.MAVLink_message:
+        """Send ``request`` until a message ``accept`` takes arrives (at most ``retries`` resends)."""
+        for _ in range(retries + 1):
+            self.send(sysid, request)
+            try:
+                return await self._next_for_us(queue, timeout_s=timeout_s, mission_type=mission_type, accept=accept)
+            except TimeoutError:
+                continue
+        raise NoResponse(f"vessel {sysid}: no answer for {what} after {retries} retries")
+
+    # -- command protocol ---------------------------------------------------------------------
+    async def command(self, sysid: int, command: int, *params: float) -> None:
+        """COMMAND_LONG ``command`` with up to 7 params; returns on MAV_RESULT_ACCEPTED, raises
+        :class:`Refused` on another result and :class:`NoResponse` without any answer."""
+        p = self.params
+        values = [float(v) for v in params] + [0.0] * (7 - len(params))
+        name = _enum_name("MAV_CMD", command)
+        with self._subscribe(sysid, ("COMMAND_ACK",)) as queue:
+            for confirmation in range(p.command_retries + 1):
+                self.send(sysid, mavlink.MAVLink_command_long_message(
+                    sysid, VESSEL_COMPID, command, confirmation, *values))
+                wait_s = p.command_timeout_s
+                try:
+                    while True:
+                        ack = await self._next_for_us(queue, timeout_s=wait_s, accept=lambda m: m.command == command)
+                        if ack.result == mavlink.MAV_RESULT_ACCEPTED:
+                            return
+                        if ack.result != mavlink.MAV_RESULT_IN_PROGRESS:
+                            raise Refused(sysid, name, _enum_name("MAV_RESULT", ack.result))
+                        wait_s = p.command_in_progress_s  # the vessel is working on it: wait, do not resend
+                except TimeoutError:
+                    continue
+        raise NoResponse(f"vessel {sysid}: no COMMAND_ACK for {name} after {p.command_retries} retries")
+
+    async def arm(self, sysid: int, *, arm: bool = True) -> None:
+        await self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    async def set_mode(self, sysid: int, mode: str | int) -> None:
+        """DO_SET_MODE with Rover's custom mode (a name of :data:`ROVER_MODES` or its number)."""
+        number = MODE_NUMBERS[mode] if isinstance(mode, str) else int(mode)
+        await self.command(sysid, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
+
+    async def start_mission(self, sysid: int) -> None:
+        """MISSION_START from the first item."""
+        await self.command(sysid, mavlink.MAV_CMD_MISSION_START)
+
+
+def _enum_name(enum: str, value: int) -> str:
+    entry = mavlink.enums[enum].get(value)
+    return entry.name if entry is not None else f"{enum} {value}"
+
+
+# ------------------------------------------------------------------------------------------------
+# The fleet's mission, as both ``fleetpilot gcs`` and the launcher fly it
+# ------------------------------------------------------------------------------------------------
+async def arm_all(gcs: GroundStation, sysids: Sequence[int]) -> None:
+    """Arm every vessel (concurrently); the first failure is raised."""
+    async with asyncio.TaskGroup() as tg:
+        for s in sysids:
+            tg.create_task(gcs.arm(s), name=f"arm-{s}")
+
+
+async def start_fleet(gcs: GroundStation, *, leader: int, followers: Sequence[int]) -> None:
+    """Start the formation: the leader DO_SET_MODE AUTO then MISSION_START (as MAVSDK's
+    ``start_mission`` does), every follower DO_SET_MODE FOLLOW."""
+    async with asyncio.TaskGroup() as tg:
+        for s in followers:
+            tg.create_task(gcs.set_mode(s, "FOLLOW"), name=f"follow-{s}")
+        await gcs.set_mode(leader, "AUTO")
+        await gcs.start_mission(leader)
+
+
+async def hold_all(gcs: GroundStation, sysids: Sequence[int]) -> None:
+    async with asyncio.TaskGroup() as tg:
+        for s in sysids:
+            tg.create_task(gcs.set_mode(s, "HOLD"), name=f"hold-{s}")
+
+
+def mission_complete(leader: VesselTelemetry | None, *, last_seq: int) -> bool:
+    """The mission has ended: the leader reached its last item (MISSION_ITEM_REACHED, or
+    MISSION_CURRENT's state MISSION_STATE_COMPLETE) and holds (Rover's HOLD)."""
+    if leader is None or leader.custom_mode != MODE_NUMBERS["HOLD"]:
+        return False
+    return last_seq in leader.reached_seqs or leader.mission_state == mavlink.MISSION_STATE_COMPLETE
+
+
+# ------------------------------------------------------------------------------------------------
+# What the live view shows: the leader's progress along its route, a follower's slot error
+# ------------------------------------------------------------------------------------------------
+def route_progress_m(
+    route_xy_m: Sequence[tuple[float, float]], xy_m: tuple[float, float], *, target_index: int | None = None
+) -> tuple[float, float]:
+    """(distance along the route, route length), metres, of a vessel at ``xy_m`` on the
+    polyline ``route_xy_m`` (local frame; home first). The vessel is projected on the leg that
+    ends at ``target_index`` (the point it is heading for, e.g. from MISSION_CURRENT), else on
+    the nearest leg; the projection is clamped to the leg."""
+    pts = [tuple(map(float, p)) for p in route_xy_m]
+    legs = [math.dist(a, b) for a, b in zip(pts, pts[1:])]
+    total_m = float(sum(legs))
+    if len(pts) < 2:
+        return 0.0, 0.0
+
+    def along(i: int) -> tuple[float, float]:  # (distance along the route, distance off it) on leg i
+        (ax, ay), (bx, by) = pts[i], pts[i + 1]
+        length = legs[i]
+        u = 0.0 if length == 0.0 else max(0.0, min(1.0, ((xy_m[0] - ax) * (bx - ax) + (xy_m[1] - ay) * (by - ay))
+                                                  / (length * length)))
+        off = math.dist(xy_m, (ax + u * (bx - ax), ay + u * (by - ay)))
+        return sum(legs[:i]) + u * length, off
+
+    if target_index is not None and 1 <= target_index < len(pts):
+        return along(target_index - 1)[0], total_m
+    return min((along(i) for i in range(len(legs))), key=lambda a_off: a_off[1])[0], total_m
+
+
+def slot_error_m(
+    *, leader_xy_m: tuple[float, float], leader_course_rad: float, follower_xy_m: tuple[float, float],
+    slot_fwd_stbd_m: tuple[float, float],
+) -> float:
+    """Distance, metres, from a follower to its slot: the slot is ``slot_fwd_stbd_m``
+    (forward, starboard) in the leader's frame, rotated with the leader's course over ground
+    (clockwise from north) by :func:`autopilot.formation.slot_offset_xy_m`, as the simulator's
+    ``slot_error_m`` of trajectory.csv is."""
+    from autopilot.formation import slot_offset_xy_m
+
+    offset = slot_offset_xy_m(slot_fwd_stbd_m, leader_course_rad)
+    return math.dist(follower_xy_m, (leader_xy_m[0] + offset[0], leader_xy_m[1] + offset[1]))
