@@ -61,6 +61,17 @@ def slot_offset_xy_m(slot_fwd_stbd_m: tuple[float, float], leader_course_rad: fl
     return np.array([fwd * s + stbd * c, fwd * c - stbd * s])
 
 
+def slot_velocity_xy_mps(
+    slot_fwd_stbd_m: tuple[float, float], leader_course_rad: float, leader_turn_rate_radps: float
+) -> np.ndarray:
+    """The rate of change of ``slot_offset_xy_m`` (eta_i') while the leader turns at
+    ``leader_turn_rate_radps`` (clockwise positive), m/s in the local frame: the slot swings
+    round the leader. Feed it to ``consensus_velocity_mps`` as ``own_slot_velocity_xy_mps``."""
+    fwd, stbd = slot_fwd_stbd_m
+    s, c = math.sin(leader_course_rad), math.cos(leader_course_rad)
+    return leader_turn_rate_radps * np.array([fwd * c - stbd * s, -fwd * s - stbd * c])
+
+
 # ------------------------------------------------------------------------------------------------
 # The communication graph (paper sec. III.B.2, eq. 19-21)
 # ------------------------------------------------------------------------------------------------
@@ -157,10 +168,11 @@ def consensus_velocity_mps(
     leader_velocity_xy_mps: ArrayLike,
     gain_per_s: float,
     max_speed_mps: float,
+    own_slot_velocity_xy_mps: ArrayLike = (0.0, 0.0),
 ) -> np.ndarray:
     """Follower i's commanded velocity (east, north), m/s, from what it knows locally:
 
-        v_i = v_L - k * sum_j a_ij ((x_i - eta_i) - (x_j - eta_j)),   saturated to max speed
+        v_i = v_L + eta_i' - k * sum_j a_ij ((x_i - eta_i) - (x_j - eta_j)),   saturated
 
     over the vessels j that i listens to (``a_ij = 1``; pass only the fresh ones). Positions
     ``x`` are local metres (x east, y north); ``eta`` are the slot offsets from the leader in
@@ -176,8 +188,9 @@ def consensus_velocity_mps(
     leader) is ``xi' = -k L_f xi``, ``L_f`` the followers' block of L. When the graph has a
     spanning tree rooted at the leader every eigenvalue of ``L_f`` has a positive real part,
     so every error converges to zero (Ren & Beard, IEEE TAC 50(5), 2005). A turning leader
-    moves the slots too (``eta'`` is not fed forward here): the errors then stay bounded by
-    about ``|eta'| / k`` (Ren 2007 treats the time-varying reference).
+    swings the slots round: ``own_slot_velocity_xy_mps`` is ``eta_i'`` (``slot_velocity_xy_mps``),
+    fed forward so that the same error dynamics hold with time-varying offsets (Ren 2007);
+    left at zero, the errors lag by about ``|eta_i'| / k`` while the leader turns.
     """
     x_i = _xy(own_xy_m, "own_xy_m")
     eta_i = _xy(own_slot_xy_m, "own_slot_xy_m")
@@ -190,8 +203,9 @@ def consensus_velocity_mps(
     _check_positive("gain_per_s", gain_per_s)
     _check_positive("max_speed_mps", max_speed_mps)
     v_leader = _xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
+    eta_rate = _xy(own_slot_velocity_xy_mps, "own_slot_velocity_xy_mps")
     error_sum = ((x_i - eta_i) - (x_j - eta_j)).sum(axis=0)
-    return saturate_velocity_mps(v_leader - gain_per_s * error_sum, max_speed_mps)
+    return saturate_velocity_mps(v_leader + eta_rate - gain_per_s * error_sum, max_speed_mps)
 
 
 def slot_tracking_velocity_mps(
@@ -202,9 +216,11 @@ def slot_tracking_velocity_mps(
     leader_velocity_xy_mps: ArrayLike,
     gain_per_s: float,
     max_speed_mps: float,
+    own_slot_velocity_xy_mps: ArrayLike = (0.0, 0.0),
 ) -> np.ndarray:
     """The fallback law when every neighbour is stale: the consensus law with the leader as
-    the only neighbour, ``v_i = v_L - k ((x_i - eta_i) - x_L)``, saturated (m/s, local frame).
+    the only neighbour, ``v_i = v_L + eta_i' - k ((x_i - eta_i) - x_L)``, saturated (m/s,
+    local frame).
     ``leader_xy_m`` / ``leader_velocity_xy_mps`` are the leader's last known state or its state
     propagated along its route (``propagate_along_route``)."""
     return consensus_velocity_mps(
@@ -215,6 +231,7 @@ def slot_tracking_velocity_mps(
         leader_velocity_xy_mps=leader_velocity_xy_mps,
         gain_per_s=gain_per_s,
         max_speed_mps=max_speed_mps,
+        own_slot_velocity_xy_mps=own_slot_velocity_xy_mps,
     )
 
 
@@ -366,15 +383,16 @@ def simulate_consensus(
     gains: FormationGains = FormationGains(),
     duration_s: float,
     step_s: float = 1.0,
+    leader_turn_rate_radps: float = 0.0,
+    feed_forward_slot_rate: bool = True,
 ) -> ConsensusRun:
     """Integrate (forward Euler) followers as single integrators ``x_i' = v_i`` under
-    ``consensus_velocity_mps``, every vessel hearing its neighbours' exact states, with the
-    leader on a straight line at a constant velocity; the slots rotate with the leader's
-    course (constant here)."""
-    v_leader = _xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
-    course_rad = course_of(v_leader[0], v_leader[1])
-    eta = {s: slot_offset_xy_m(slots_fwd_stbd_m[s], course_rad) for s in followers_xy_m}
-    eta[leader_sysid] = np.zeros(2)
+    ``consensus_velocity_mps``, every vessel hearing its neighbours' exact states. The leader
+    starts with ``leader_velocity_xy_mps`` and keeps its speed, its course turning at
+    ``leader_turn_rate_radps`` (0: a straight line); the slots rotate with its course, and their
+    rate is fed forward when ``feed_forward_slot_rate``."""
+    v0 = _xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
+    speed_mps, course_rad = float(np.hypot(v0[0], v0[1])), course_of(v0[0], v0[1])
     x = {s: _xy(p, f"followers_xy_m[{s}]").copy() for s, p in followers_xy_m.items()}
     x_leader = _xy(leader_xy_m, "leader_xy_m").copy()
     n = int(round(duration_s / step_s)) + 1
@@ -382,24 +400,30 @@ def simulate_consensus(
     errors = {s: np.empty(n) for s in x}
     tracks = {s: np.empty((n, 2)) for s in x}
     leader_track = np.empty((n, 2))
+    zero = np.zeros(2)
     for k in range(n):
+        eta = {s: slot_offset_xy_m(slots_fwd_stbd_m[s], course_rad) for s in x} | {leader_sysid: zero}
         leader_track[k] = x_leader
         for s in x:
             tracks[s][k] = x[s]
             errors[s][k] = float(np.hypot(*(x[s] - x_leader - eta[s])))
         if k == n - 1:
             break
+        v_leader = speed_mps * np.array([math.sin(course_rad), math.cos(course_rad)])
         v = {}
         for s in x:
             nbrs = tuple(listens_to[s])
-            pos = [x_leader if j == leader_sysid else x[j] for j in nbrs]
+            rate = (slot_velocity_xy_mps(slots_fwd_stbd_m[s], course_rad, leader_turn_rate_radps)
+                    if feed_forward_slot_rate else zero)
             v[s] = consensus_velocity_mps(
                 own_xy_m=x[s], own_slot_xy_m=eta[s],
-                neighbours_xy_m=pos, neighbours_slot_xy_m=[eta[j] for j in nbrs],
-                leader_velocity_xy_mps=v_leader,
+                neighbours_xy_m=[x_leader if j == leader_sysid else x[j] for j in nbrs],
+                neighbours_slot_xy_m=[eta[j] for j in nbrs],
+                leader_velocity_xy_mps=v_leader, own_slot_velocity_xy_mps=rate,
                 gain_per_s=gains.consensus_gain_per_s, max_speed_mps=gains.max_speed_mps,
             )
         for s in x:
             x[s] = x[s] + step_s * v[s]
         x_leader = x_leader + step_s * v_leader
+        course_rad = wrap_pi(course_rad + step_s * leader_turn_rate_radps)
     return ConsensusRun(t_s=t, errors_m=errors, tracks_xy_m=tracks, leader_track_xy_m=leader_track)

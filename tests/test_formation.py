@@ -22,6 +22,7 @@ from autopilot.formation import (
     simulate_consensus,
     slot_offset_xy_m,
     slot_tracking_velocity_mps,
+    slot_velocity_xy_mps,
     v_slots_fwd_stbd_m,
     velocity_to_setpoints,
 )
@@ -79,6 +80,16 @@ def test_graph_matrices_reject_bad_graphs(listens_to, sysids, words):
 def test_slot_offsets_rotate_with_the_leaders_course(course_deg, expected_xy):
     # 100 m astern, 30 m to starboard
     np.testing.assert_allclose(slot_offset_xy_m((-100.0, 30.0), math.radians(course_deg)), expected_xy, atol=1e-9)
+
+
+@pytest.mark.parametrize("course_deg", [0.0, 45.0, 170.0, -100.0])
+def test_slot_velocity_is_the_offsets_rate_of_turn(course_deg):
+    c, w, h = math.radians(course_deg), math.radians(0.5), 1e-3  # turning to starboard at 0.5 deg/s
+    slot = (-346.4, -200.0)
+    numeric = (slot_offset_xy_m(slot, c + w * h) - slot_offset_xy_m(slot, c - w * h)) / (2 * h)
+    np.testing.assert_allclose(slot_velocity_xy_mps(slot, c, w), numeric, rtol=1e-6)
+    # the slot swings on a circle round the leader: its rate is perpendicular to the offset
+    assert abs(slot_velocity_xy_mps(slot, c, w) @ slot_offset_xy_m(slot, c)) < 1e-9
 
 
 def test_v_slots_of_the_paper_formation():
@@ -243,6 +254,22 @@ def test_table1_ends_as_the_v(table1_run):
     leader = run.leader_track_xy_m[-1]
     for sysid, track in run.tracks_xy_m.items():
         np.testing.assert_allclose(track[-1] - leader, slot_offset_xy_m(V_SLOTS[sysid], COURSE_45_RAD), atol=1.0)
+
+
+@pytest.mark.parametrize("feed_forward, worst_m", [(True, 2.0), (False, None)])
+def test_a_turning_leader_needs_the_slot_rate_fed_forward(feed_forward, worst_m):
+    # the V formed, the leader turning at 0.5 deg/s for 10 minutes
+    start = {s: tuple(slot_offset_xy_m(V_SLOTS[s], COURSE_45_RAD)) for s in V_SLOTS}
+    run = simulate_consensus(
+        leader_xy_m=(0.0, 0.0), leader_velocity_xy_mps=LEADER_V_MPS, followers_xy_m=start,
+        slots_fwd_stbd_m=V_SLOTS, listens_to=PAPER_LISTENS_TO, duration_s=600.0, step_s=1.0,
+        leader_turn_rate_radps=math.radians(0.5), feed_forward_slot_rate=feed_forward,
+    )
+    worst = run.max_error_m().max()
+    if feed_forward:
+        assert worst < worst_m  # Euler's error only
+    else:
+        assert worst > 100.0  # lags by about |eta'| / k
 
 
 def test_time_within_is_the_last_entry_into_tolerance():
