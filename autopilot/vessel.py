@@ -650,15 +650,15 @@ class VesselProcess:
         try:
             new = self.params.with_values({name: float(msg.param_value)})
         except ParamError as exc:
+            self._reply(self._param_value_msg(name), addr)  # the value in force, unchanged
             self.announce(mavlink.MAV_SEVERITY_WARNING, f"PARAM_SET refused: {exc}")
-            self._reply(self._param_value_msg(name), addr)
             return
         overrides = dict(self.param_overrides, **{name: new[name]})
         try:
             self.state.save_params(overrides)
         except OSError as exc:
-            self.announce(mavlink.MAV_SEVERITY_ERROR, f"PARAM_SET {name}: not saved ({exc.strerror})")
             self._reply(self._param_value_msg(name), addr)
+            self.announce(mavlink.MAV_SEVERITY_ERROR, f"PARAM_SET {name}: not saved ({exc.strerror})")
             return
         self.param_overrides, self.params = overrides, new
         self.helm.set_params(new)
