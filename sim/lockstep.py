@@ -1,0 +1,419 @@
+"""The simulator's link to the autopilots: MAVLink 2 over UDP, HIL style, in lockstep.
+
+One :class:`~autopilot.link.MavEndpoint` (sysid 250, compid 1) bound at
+``FleetPorts(port_base).sim_hil``. Every autopilot sends HEARTBEAT and HIL_ACTUATOR_CONTROLS
+there from its own socket; the simulator learns each vessel's address from the source of its
+datagrams (and follows it when a restarted process comes back from another port).
+
+Start: the simulator holds at t = 0, re-sending the initial frames about every
+``hold_resend_s`` (wall) to the vessels it knows, until every vessel of the scenario has sent a
+HEARTBEAT or ``start_timeout_s`` passes (then it starts with those it has; the others join when
+they first send anything).
+
+Each step k, at t_k = k * step_s:
+
+1. send each vessel with a known address OBSTACLE_DISTANCE at t_k, then HIL_STATE_QUATERNION at
+   t_k, encoded with :mod:`autopilot.hil`, both in one datagram (one system call and one wake-up
+   per vessel) and in that order, so an autopilot that answers the state already holds the scan
+   of the same instant;
+2. wait until every *live* vessel has answered with HIL_ACTUATOR_CONTROLS whose ``time_usec`` is
+   ``time_usec_of(t_k)``, at most ``reply_timeout_s`` of wall time. A vessel that misses keeps
+   its last controls and is counted late (a stderr line and a ``late`` event); after
+   ``dead_after_misses`` misses in a row it is no longer waited for (``dead``), so one dead
+   process never freezes the fleet. A dead vessel still gets every frame, and is live again
+   (``rejoin``) as soon as it answers one or speaks from a new address (a restarted process);
+   a process that only sends heartbeats is not waited for again. With no live vessel at all,
+   steps go no faster than real time, so a stopped fleet does not race ahead;
+3. integrate the world to t_{k+1} and detect collisions.
+
+``speedup`` paces steps to that many times the wall clock (if the processes fall behind by more
+than half a second the schedule restarts from now instead of bursting); ``None`` (``max``) goes
+as fast as the replies come. Controls stamped with another ``time_usec`` are counted and
+dropped (``wrong_time_controls`` in the summary, split by vessel into ``stale_controls``, an
+earlier step's stamp, and ``future_controls``, a stamp never sent); datagrams that are not
+MAVLink (the endpoint counts them) and messages from a sysid that is not in the scenario are
+counted and dropped.
+
+Outputs in ``out_dir``: ``trajectory.csv`` (every ``record_interval_s`` of simulation time from
+t = 0, and the final instant on a clean stop),
+``sim-events.jsonl`` (start, missing, join, late, dead, rejoin, collision, stop) and, on a clean
+stop, ``sim-summary.json``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.hil import decode_actuators, encode_hil_state, encode_obstacle_distance, time_usec_of
+from autopilot.link import Address, MavEndpoint
+from autopilot.ports import FleetPorts
+from sim.world import EventLog, TrajectoryWriter, World
+
+#: The simulator's MAVLink identity: a system id no vessel uses, component 1.
+SIM_SYSID = 250
+SIM_COMPID = 1
+#: ArduPilot Rover's custom_mode numbers to names (pymavlink's table: 0 MANUAL, 4 HOLD, ...)
+ROVER_MODE_NAMES = mavutil.mode_mapping_rover
+
+
+@dataclass(frozen=True, kw_only=True)
+class LockstepParams:
+    """How the simulator steps and talks; times are wall-clock seconds unless named sim."""
+
+    port_base: int = 0
+    #: steps paced to this many times real time; None: as fast as the replies come ("max")
+    speedup: float | None = None
+    #: stop after this much simulation time, s; None: run until stopped
+    duration_s: float | None = None
+    #: longest hold at t = 0 waiting for every vessel's first HEARTBEAT, s
+    start_timeout_s: float = 30.0
+    #: longest wait for a step's replies, s
+    reply_timeout_s: float = 1.0
+    #: consecutive missed replies after which a vessel is no longer waited for
+    dead_after_misses: int = 3
+    #: re-send period of the initial frames while holding at t = 0, s
+    hold_resend_s: float = 0.5
+    #: interval of trajectory.csv rows, s of simulation time (rounded to whole steps)
+    record_interval_s: float = 1.0
+    #: interval of the progress line on stderr, s
+    progress_interval_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        def check(name: str, ok: bool, what: str) -> None:
+            if not ok:
+                raise ValueError(f"{name} must be {what}, got {getattr(self, name)!r}")
+
+        check("port_base", 0 <= self.port_base <= 50_000, "in [0, 50000]")
+        check("speedup", self.speedup is None or (math.isfinite(self.speedup) and self.speedup > 0), "> 0 or max")
+        check("duration_s", self.duration_s is None or (math.isfinite(self.duration_s) and self.duration_s > 0), "> 0")
+        check("start_timeout_s", math.isfinite(self.start_timeout_s) and self.start_timeout_s >= 0, ">= 0")
+        check("reply_timeout_s", math.isfinite(self.reply_timeout_s) and self.reply_timeout_s > 0, "> 0")
+        check("dead_after_misses", self.dead_after_misses >= 1, ">= 1")
+        check("hold_resend_s", self.hold_resend_s > 0, "> 0")
+        check("record_interval_s", math.isfinite(self.record_interval_s) and self.record_interval_s > 0, "> 0")
+        check("progress_interval_s", self.progress_interval_s > 0, "> 0")
+
+
+@dataclass(kw_only=True)
+class VesselLink:
+    """What the simulator knows of one vessel's autopilot process."""
+
+    sysid: int
+    addr: Address | None = None
+    heartbeat_seen: bool = False
+    dead: bool = False
+    consecutive_misses: int = 0
+    late_replies: int = 0
+    #: controls stamped with an earlier step's time (a reply that came after its step's timeout)
+    stale_controls: int = 0
+    #: controls stamped with a time the simulator has not sent
+    future_controls: int = 0
+    mode: str = "UNKNOWN"
+
+    @property
+    def live(self) -> bool:
+        """Waited for each step: heard from, and not given up on."""
+        return self.addr is not None and not self.dead
+
+
+class LockstepSimulator:
+    """Runs a :class:`~sim.world.World` against the fleet's autopilot processes; see the
+    module's docstring for the protocol. Use :meth:`run` once."""
+
+    def __init__(self, world: World, *, params: LockstepParams, out_dir: Path, log: TextIO | None = None) -> None:
+        self.world = world
+        self.params = params
+        self.out_dir = out_dir
+        self._log_file = log if log is not None else sys.stderr
+        self.links = {s: VesselLink(sysid=s) for s in world.sysids}
+        self.unknown_sysid_messages = 0
+        self.stopped_by = "signal"
+        self._endpoint: MavEndpoint | None = None
+        self._events: EventLog | None = None
+        self._awaited_usec = 0
+        self._waiting: set[int] = set()
+        #: vessels whose answer to the awaited frame was taken (the first answer counts)
+        self._answered_now: set[int] = set()
+        #: the t = 0 frames of the hold, sent again as step 0 (a reply to either is the same)
+        self._hold_frames: tuple | None = None
+        self._last_recorded_step = -1
+        self._answered: asyncio.Event | None = None
+        self._heard_new: asyncio.Event | None = None
+        self._record_every_steps = max(1, round(params.record_interval_s / world.step_s))
+        self._wall0 = time.monotonic()
+        self._stepping_wall0: float | None = None
+        self._pace_wall0 = 0.0
+        self._pace_t0_s = 0.0
+
+    # -- life cycle ---------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> dict[str, Any]:
+        """Bind, hold, step until ``stop`` is set or ``duration_s`` is reached; write the
+        summary and return it. Raises OSError if the port cannot be bound."""
+        ports = FleetPorts(port_base=self.params.port_base)
+        self._answered = asyncio.Event()
+        self._heard_new = asyncio.Event()
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._endpoint = await MavEndpoint.open(
+            sysid=SIM_SYSID, compid=SIM_COMPID, local_addr=(ports.host, ports.sim_hil),
+            on_message=self._on_message, name="sim",
+        )
+        trajectory = TrajectoryWriter(self.out_dir / "trajectory.csv")
+        self._events = EventLog(self.out_dir / "sim-events.jsonl")
+        try:
+            self._log(f"listening on {ports.host}:{ports.sim_hil}; scenario {self.world.scenario.name!r}, "
+                      f"vessels {', '.join(map(str, self.world.sysids))}, step {self.world.step_s:g} s, "
+                      f"speedup {self.params.speedup or 'max'}; out {self.out_dir}")
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._step_loop(stop, trajectory), name="sim step loop")
+                tg.create_task(self._progress_loop(stop), name="sim progress")
+        finally:
+            trajectory.close()
+            self._endpoint.close()
+            try:
+                async with asyncio.timeout(2.0):
+                    await self._endpoint.wait_closed()
+            except TimeoutError:
+                self._log("the UDP endpoint did not close within 2 s")
+        summary = self.summary()
+        self._event({"kind": "stop", "t_s": round(self.world.time_s, 6), "by": self.stopped_by})
+        self._events.close()
+        (self.out_dir / "sim-summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        self._log(f"stopped ({self.stopped_by}) at t={summary['sim_time_s']:.1f} s after {summary['steps']} steps, "
+                  f"{summary['realtime_factor']:.1f}x real time; {len(self.world.collisions)} collision(s)")
+        return summary
+
+    def summary(self) -> dict[str, Any]:
+        """The run so far, as ``sim-summary.json`` has it (``null`` for an infinite distance)."""
+        wall_s = time.monotonic() - (self._stepping_wall0 or time.monotonic())
+        sim_s = self.world.time_s
+
+        def finite(v: float) -> float | None:
+            return round(v, 3) if math.isfinite(v) else None
+
+        return {
+            "scenario": self.world.scenario.name,
+            "steps": self.world.steps,
+            "step_s": self.world.step_s,
+            "sim_time_s": round(sim_s, 6),
+            "wall_time_s": round(wall_s, 3),
+            "realtime_factor": round(sim_s / wall_s, 3) if wall_s > 0 else None,
+            "hold_wall_time_s": round((self._stepping_wall0 or time.monotonic()) - self._wall0, 3),
+            "stopped_by": self.stopped_by,
+            "vessels": list(self.world.sysids),
+            "counters": {
+                "invalid_datagrams": self._endpoint.stats.invalid_datagrams if self._endpoint else 0,
+                "unknown_sysid_messages": self.unknown_sysid_messages,
+                "wrong_time_controls": sum(link.future_controls + link.stale_controls
+                                           for link in self.links.values()),
+                "late_replies": {str(s): link.late_replies for s, link in self.links.items()},
+                "stale_controls": {str(s): link.stale_controls for s, link in self.links.items()},
+                "future_controls": {str(s): link.future_controls for s, link in self.links.items()},
+            },
+            "collisions": [{"sysid": c.sysid, "with": c.with_, "t_s": round(c.t_s, 6)} for c in self.world.collisions],
+            "min_obstacle_clearance_m": finite(self.world.min_obstacle_clearance_m),
+            "min_vessel_separation_m": finite(self.world.min_vessel_separation_m),
+            "record_interval_s": self._record_every_steps * self.world.step_s,
+        }
+
+    # -- stepping -----------------------------------------------------------------------------
+    async def _step_loop(self, stop: asyncio.Event, trajectory: TrajectoryWriter) -> None:
+        try:
+            await self._hold(stop)
+            self._stepping_wall0 = self._pace_wall0 = time.monotonic()
+            self._pace_t0_s = self.world.time_s
+            while not stop.is_set():
+                if self.params.duration_s is not None and self.world.time_s >= self.params.duration_s - 1e-9:
+                    self.stopped_by = "duration"
+                    break
+                await self._step_once(trajectory)
+            if self._last_recorded_step != self.world.steps:  # the final state, on a clean stop
+                self._record(trajectory, self.world.nav_states())
+        finally:
+            stop.set()
+
+    async def _hold(self, stop: asyncio.Event) -> None:
+        """Hold at t = 0 until every vessel has sent a HEARTBEAT or the start timeout passes."""
+        self._event({"kind": "start", "t_s": 0.0, "vessels": list(self.world.sysids)})
+        for c in self.world.initial_collisions():
+            self._collision(c)
+        deadline = time.monotonic() + self.params.start_timeout_s
+        scans = self.world.scan_ranges_m()
+        navs = self.world.nav_states()
+        self._hold_frames = (scans, navs)
+        self._awaited_usec = time_usec_of(self.world.time_s)
+        while not stop.is_set():
+            missing = [s for s, link in self.links.items() if not link.heartbeat_seen]
+            if not missing:
+                return
+            now = time.monotonic()
+            if now >= deadline:
+                self._log(f"starting without vessel(s) {', '.join(map(str, missing))}: no HEARTBEAT within "
+                          f"{self.params.start_timeout_s:g} s (they join when they first send)")
+                self._event({"kind": "missing", "t_s": 0.0, "sysids": missing})
+                return
+            self._send_frames(scans, navs)
+            self._heard_new.clear()
+            try:
+                async with asyncio.timeout(min(self.params.hold_resend_s, deadline - now)):
+                    await self._heard_new.wait()
+            except TimeoutError:
+                pass
+
+    async def _step_once(self, trajectory: TrajectoryWriter) -> None:
+        world = self.world
+        t_s = world.time_s
+        live = {s for s, link in self.links.items() if link.live}
+        await self._pace(t_s, speedup=self.params.speedup if live else min(self.params.speedup or 1.0, 1.0))
+        if world.steps == 0 and self._hold_frames is not None:
+            scans, navs = self._hold_frames  # step 0 is the frame the hold was repeating
+        else:
+            scans, navs = world.scan_ranges_m(), world.nav_states()
+        if world.steps % self._record_every_steps == 0:
+            self._record(trajectory, navs)
+        if time_usec_of(t_s) != self._awaited_usec:
+            self._answered_now = set()
+        self._awaited_usec = time_usec_of(t_s)
+        self._waiting = live - self._answered_now
+        self._answered.clear()
+        self._send_frames(scans, navs, skip=self._answered_now)
+        if self._waiting:
+            try:
+                async with asyncio.timeout(self.params.reply_timeout_s):
+                    await self._answered.wait()
+            except TimeoutError:
+                self._missed(sorted(self._waiting), t_s)
+        else:
+            await asyncio.sleep(0)  # let datagrams and signals in
+        self._waiting = set()
+        for c in world.step():
+            self._collision(c)
+
+    def _record(self, trajectory: TrajectoryWriter, navs) -> None:
+        trajectory.write(self.world.trajectory_rows({s: link.mode for s, link in self.links.items()}, navs))
+        self._last_recorded_step = self.world.steps
+
+    async def _pace(self, t_s: float, *, speedup: float | None) -> None:
+        if speedup is None:
+            return
+        now = time.monotonic()
+        delay = self._pace_wall0 + (t_s - self._pace_t0_s) / speedup - now
+        if delay < -0.5:  # fell behind: start the schedule again from here, no burst
+            self._pace_wall0, self._pace_t0_s = now, t_s
+        elif delay > 0:
+            await asyncio.sleep(delay)
+
+    def _send_frames(self, scans, navs, *, skip: set[int] = frozenset()) -> None:
+        ep, geo, world = self._endpoint, self.world.geo, self.world
+        range_m = world.sensor.range_m
+        for i, sysid in enumerate(world.sysids):
+            addr = self.links[sysid].addr
+            if addr is None or sysid in skip:
+                continue
+            nav = navs[sysid]
+            ep.send_together([
+                encode_obstacle_distance(ep.mav, time_s=nav.time_s, distances_m=scans[i], max_range_m=range_m),
+                encode_hil_state(ep.mav, time_s=nav.time_s, xy_m=nav.xy_m, heading_rad=nav.heading_rad,
+                                 vel_xy_mps=nav.vel_xy_mps, yaw_rate_radps=nav.yaw_rate_radps,
+                                 water_speed_mps=nav.water_speed_mps, geo=geo),
+            ], addr)
+
+    def _missed(self, sysids: list[int], t_s: float) -> None:
+        for s in sysids:
+            link = self.links[s]
+            link.consecutive_misses += 1
+            link.late_replies += 1
+            self._event({"kind": "late", "sysid": s, "t_s": round(t_s, 6), "in_a_row": link.consecutive_misses})
+            if link.consecutive_misses >= self.params.dead_after_misses:
+                link.dead = True
+                self._event({"kind": "dead", "sysid": s, "t_s": round(t_s, 6)})
+                self._log(f"vessel {s} dead at t={t_s:.1f} s: {link.consecutive_misses} replies missed in a row; "
+                          "no longer waited for (it rejoins when it answers)")
+            else:
+                self._log(f"vessel {s} late at t={t_s:.1f} s: no reply within {self.params.reply_timeout_s:g} s "
+                          f"({link.consecutive_misses} in a row); it keeps its last controls")
+
+    def _collision(self, c) -> None:
+        self._event(c.as_event())
+        self._log(f"COLLISION at t={c.t_s:.1f} s: vessel {c.sysid} with {c.with_}")
+
+    async def _progress_loop(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            try:
+                async with asyncio.timeout(self.params.progress_interval_s):
+                    await stop.wait()
+            except TimeoutError:
+                s = self.summary()
+                live = sum(link.live for link in self.links.values())
+                late = sum(link.late_replies for link in self.links.values())
+                rtf = s["realtime_factor"]
+                self._log(f"t={s['sim_time_s']:.1f} s, {s['steps']} steps, "
+                          f"{'holding' if self._stepping_wall0 is None else f'{rtf or 0:.1f}x real time'}, "
+                          f"{live}/{len(self.links)} live, {late} late, {len(self.world.collisions)} collision(s)")
+
+    # -- receiving ----------------------------------------------------------------------------
+    def _on_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        link = self.links.get(msg.get_srcSystem())
+        if link is None:
+            self.unknown_sysid_messages += 1
+            return
+        mtype = msg.get_type()
+        t_s = round(self.world.time_s, 6)
+        if link.addr != addr:
+            first = link.addr is None
+            link.addr = addr
+            if first:
+                if self._stepping_wall0 is not None:
+                    self._event({"kind": "join", "sysid": link.sysid, "t_s": t_s})
+                    self._log(f"vessel {link.sysid} joined at t={t_s:.1f} s from {addr[0]}:{addr[1]}")
+            else:
+                self._log(f"vessel {link.sysid} now speaks from {addr[0]}:{addr[1]}")
+                self._rejoin(link, t_s)
+        if mtype == "HEARTBEAT":
+            if msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
+                link.mode = ROVER_MODE_NAMES.get(msg.custom_mode, f"MODE{msg.custom_mode}")
+            if not link.heartbeat_seen:
+                link.heartbeat_seen = True
+                self._heard_new.set()
+        elif mtype == "HIL_ACTUATOR_CONTROLS":
+            self._rejoin(link, t_s)
+            if msg.time_usec != self._awaited_usec:
+                if msg.time_usec < self._awaited_usec:  # an earlier step's: late, or a repeat
+                    link.stale_controls += 1
+                else:
+                    link.future_controls += 1
+                return
+            if link.sysid in self._answered_now:
+                return  # a repeat answer to a frame we repeated (the hold's t = 0): the first counts
+            self._answered_now.add(link.sysid)
+            rudder, throttle = decode_actuators(msg)
+            self.world.set_controls(link.sysid, rudder=rudder, throttle=throttle)
+            link.consecutive_misses = 0
+            if link.sysid in self._waiting:
+                self._waiting.discard(link.sysid)
+                if not self._waiting:
+                    self._answered.set()
+
+    def _rejoin(self, link: VesselLink, t_s: float) -> None:
+        if link.dead:
+            link.dead = False
+            link.consecutive_misses = 0
+            self._event({"kind": "rejoin", "sysid": link.sysid, "t_s": t_s})
+            self._log(f"vessel {link.sysid} rejoined at t={t_s:.1f} s")
+
+    # -- output -------------------------------------------------------------------------------
+    def _event(self, event: dict[str, Any]) -> None:
+        if self._events is not None:
+            self._events.write(event)
+
+    def _log(self, text: str) -> None:
+        print(f"sim: {text}", file=self._log_file, flush=True)
