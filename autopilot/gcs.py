@@ -48,6 +48,8 @@ ROVER_MODES: dict[int, str] = {
 MODE_NUMBERS: dict[str, int] = {name: number for number, name in ROVER_MODES.items()}
 VESSEL_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 STATUSTEXT_CHARS = 50
+#: messages after which a watcher looks again (they change a mode or a mission's progress)
+PROGRESS_MESSAGES = frozenset({"HEARTBEAT", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "STATUSTEXT"})
 #: below this speed over ground the course is the heading (GLOBAL_POSITION_INT hdg), m/s
 COURSE_MIN_SPEED_MPS = 0.05
 #: NAMED_VALUE_FLOAT name under which a follower may report its own slot error, metres
@@ -179,6 +181,7 @@ class GroundStation:
         self._on_event = on_event
         self._subscriptions: list[tuple[int, frozenset[str], asyncio.Queue]] = []
         self._seen = asyncio.Event()
+        self._progress = asyncio.Event()
         self._chunks: dict[tuple[int, int], dict[int, str]] = {}
 
     # -- life cycle ---------------------------------------------------------------------------
@@ -273,6 +276,14 @@ class GroundStation:
         await asyncio.sleep(settle_s)
         return self.alive()
 
+    async def wait_for_progress(self, *, timeout_s: float) -> None:
+        """Until a message that may end or advance a mission arrives (HEARTBEAT, MISSION_CURRENT,
+        MISSION_ITEM_REACHED, STATUSTEXT), or ``timeout_s`` passes."""
+        self._progress.clear()
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(timeout_s):
+                await self._progress.wait()
+
     # -- receiving ----------------------------------------------------------------------------
     def _handle(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
         sysid = msg.get_srcSystem()
@@ -292,6 +303,8 @@ class GroundStation:
 
     def _update(self, v: VesselTelemetry, msg: mavlink.MAVLink_message, addr: Address) -> None:
         mtype = msg.get_type()
+        if mtype in PROGRESS_MESSAGES:
+            self._progress.set()
         if mtype == "HEARTBEAT":
             v.heartbeat_monotonic_s = time.monotonic()
             v.address = addr

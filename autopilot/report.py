@@ -389,7 +389,7 @@ def draw_trajectory(
             ax.plot(track.xy_m[:, 0], track.xy_m[:, 1], color=color, linewidth=1.6 if sysid == leader else 1.1,
                     label=label)
             ax.plot(*track.xy_m[0], marker="o", color=color, markersize=6)
-            ax.plot(*track.xy_m[-1], marker=">", color=color, markersize=5)
+            ax.plot(*track.xy_m[-1], marker="s", color=color, markersize=4)
             all_xy.append(track.xy_m)
         wps = np.asarray(scenario.mission.waypoints_xy_m)
         ax.plot(wps[:, 0], wps[:, 1], marker="*", color="gold", markeredgecolor="black", markersize=13,

@@ -268,6 +268,7 @@ def test_telemetry_events_and_the_end_of_a_mission(tmp_path):
     types = set()
     while (m := log.recv_match()) is not None:
         types.add((m.get_type(), m.get_srcSystem()))
+    log.close()
     assert {("HEARTBEAT", 1), ("GLOBAL_POSITION_INT", 1), ("STATUSTEXT", 1), ("HEARTBEAT", 255)} <= types
 
 

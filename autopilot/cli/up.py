@@ -1,0 +1,101 @@
+"""``fleetpilot up SCENARIO``: start the simulated fleet and keep it running (real time by
+default) until SIGINT/SIGTERM, for a ground station to fly: QGroundControl, MAVProxy, MAVSDK or
+``fleetpilot gcs``. Prints every vessel's MAVLink endpoint; starts no mission.
+
+    fleetpilot up SCENARIO [--speedup X|max] [--port-base N]
+
+Exit status: 0 on a clean stop; 1 if the fleet could not start or a process died; 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+
+from autopilot.cli import EXIT_FAILED, EXIT_OK
+from autopilot.cli.run import add_fleet_arguments, check_fleet_arguments, default_out_dir, run_until_signal
+
+#: how long the vessels have to answer the launcher's probe, wall s
+UP_HEARTBEAT_TIMEOUT_S = 60.0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("up", help="start the simulated fleet for a ground station (no mission)",
+                              description=__doc__.splitlines()[0])
+    add_fleet_arguments(p, speedup_default="1")
+    p.set_defaults(handler=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    scenario = check_fleet_arguments(args)
+    out = default_out_dir(scenario.name, suffix="-up")
+    try:
+        status, _ = asyncio.run(run_until_signal(lambda: _up(args, scenario, out)))
+    except asyncio.CancelledError:  # pragma: no cover - run_until_signal turns signals into a return
+        status = EXIT_OK
+    return status
+
+
+async def _up(args: argparse.Namespace, scenario, out) -> int:
+    from autopilot.fleet import FleetProcesses
+    from autopilot.gcs import GcsError, GroundStation
+    from autopilot.ports import FleetPorts
+
+    ports = FleetPorts(port_base=args.port_base)
+    processes = FleetProcesses(scenario_path=args.scenario, scenario=scenario, ports=ports, out_dir=out,
+                               speedup=args.speedup)
+    sysids = [v.sysid for v in scenario.vessels]
+    try:
+        processes.start()
+        # a probe from an ephemeral port: the ground-station output stays free for the user's GCS
+        probe = await GroundStation.open(vessel_addrs={s: (ports.host, ports.vessel_gcs(s)) for s in sysids})
+        try:
+            async with asyncio.TaskGroup() as tg:
+                heartbeat = tg.create_task(probe.heartbeat_loop(), name="probe-heartbeat")
+                try:
+                    waiting = asyncio.ensure_future(probe.wait_for_vessels(sysids, timeout_s=UP_HEARTBEAT_TIMEOUT_S))
+                    while not waiting.done():
+                        if processes.exited():
+                            waiting.cancel()
+                            name, status = processes.exited()[0]
+                            print(f"fleetpilot up: {name} exited with status {status}: {processes.log_tail(name)}",
+                                  file=sys.stderr)
+                            return EXIT_FAILED
+                        await asyncio.wait({waiting}, timeout=0.2)
+                    waiting.result()
+                finally:
+                    heartbeat.cancel()
+        except GcsError as exc:
+            print(f"fleetpilot up: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        finally:
+            await probe.close()
+        print(format_endpoints(scenario, ports, speedup=args.speedup, out=out), flush=True)
+        try:
+            while not processes.exited():
+                await asyncio.sleep(0.2)
+        except asyncio.CancelledError:
+            asyncio.current_task().uncancel()
+            print("fleetpilot up: stopping the fleet", flush=True)
+            return EXIT_OK
+        name, status = processes.exited()[0]
+        print(f"fleetpilot up: {name} exited with status {status}: {processes.log_tail(name)}", file=sys.stderr)
+        return EXIT_FAILED
+    except asyncio.CancelledError:
+        asyncio.current_task().uncancel()
+        return EXIT_OK
+    finally:
+        await processes.stop()
+
+
+def format_endpoints(scenario, ports, *, speedup: str, out) -> str:
+    lines = [f"fleet up: {scenario.name}, {len(scenario.vessels)} vessel(s), speedup {speedup}, "
+             f"port base {ports.port_base}",
+             f"  ground-station output (every vessel streams here): udpin:0.0.0.0:{ports.gcs_output}"]
+    for v in scenario.vessels:
+        lines.append(f"  vessel {v.sysid} ({v.role}): udpout:{ports.host}:{ports.vessel_gcs(v.sysid)}")
+    lines.append(f"  logs and simulator outputs: {out}")
+    lines.append(f"  e.g. fleetpilot gcs upload MISSION --connect udpin:0.0.0.0:{ports.gcs_output}; "
+                 "Ctrl-C stops the fleet")
+    return "\n".join(lines)

@@ -1,0 +1,382 @@
+"""The launcher: the simulated fleet's processes, and a scenario flown through the ground station.
+
+:class:`FleetProcesses` starts ``fleetpilot sim`` and one ``fleetpilot vessel`` per vessel of
+the scenario (``sys.executable -m autopilot ...``), each in its own session and so its own
+process group, with stdout and stderr to ``sim.log`` / ``vessel-<sysid>.log`` in the output
+folder. :meth:`FleetProcesses.stop` ends them all: SIGTERM to each group, a bounded wait, then
+SIGKILL; it is idempotent and also runs synchronously (:meth:`FleetProcesses.kill_now`) so an
+error, Ctrl-C or SIGTERM anywhere leaves no orphan process and no bound port.
+
+:func:`fly_scenario` is the mission, through the same ground-station code ``fleetpilot gcs``
+uses (:mod:`autopilot.gcs`): wait for every vessel's heartbeat on the ground-station output port
+(bounded), wait until each knows its position, upload the scenario's mission to the leader, arm
+every vessel, start (leader AUTO + MISSION_START, followers FOLLOW), then watch until the
+mission ends (the leader reached its last waypoint and holds), the scenario's ``time_limit_s``
+of simulation time passes (the vessels' ``time_boot_ms``), the wall-clock timeout passes, or a
+process dies.
+
+:func:`run_fleet` puts the two together for ``fleetpilot run`` and writes the outputs
+(:mod:`autopilot.report`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+from autopilot.ports import FleetPorts
+from autopilot.scenario import Scenario
+
+#: How long every vessel has to send its first heartbeat after the processes start, wall s.
+HEARTBEAT_TIMEOUT_S = 60.0
+#: How long every vessel has to report a position (GLOBAL_POSITION_INT) after its heartbeat, wall s.
+POSITION_TIMEOUT_S = 30.0
+#: SIGTERM, then this long for the processes to write their files and exit, then SIGKILL, wall s.
+STOP_GRACE_S = 10.0
+#: Period of the watch loop, wall s.
+WATCH_PERIOD_S = 0.2
+#: Added to the scenario's time limit for the default wall-clock timeout of a run, wall s.
+WALL_TIMEOUT_MARGIN_S = 120.0
+
+
+class FleetError(Exception):
+    """The fleet could not be started or flown; ``str()`` is one line."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Outcome:
+    """How a flight ended: ``completed`` (the leader reached its last waypoint and holds) and
+    why it ended, in words."""
+
+    completed: bool
+    reason: str
+
+
+# ------------------------------------------------------------------------------------------------
+# The processes
+# ------------------------------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class _Child:
+    name: str
+    popen: subprocess.Popen
+    log: TextIO
+
+
+@dataclass(kw_only=True)
+class FleetProcesses:
+    """The simulator and vessel processes of one fleet. Start with :meth:`start`; always stop
+    with :meth:`stop` (or :meth:`kill_now`) in a ``finally``."""
+
+    scenario_path: Path
+    scenario: Scenario
+    ports: FleetPorts
+    out_dir: Path
+    speedup: str = "max"
+    children: list[_Child] = field(default_factory=list)
+
+    def commands(self) -> list[tuple[str, list[str]]]:
+        """(name, argv) of every process, the simulator first."""
+        base = [sys.executable, "-m", "autopilot"]
+        scenario = str(self.scenario_path)
+        port_base = str(self.ports.port_base)
+        cmds = [("sim", base + ["sim", scenario, "--port-base", port_base, "--speedup", self.speedup,
+                                "--out", str(self.out_dir)])]
+        for v in self.scenario.vessels:
+            cmds.append((f"vessel-{v.sysid}", base + [
+                "vessel", scenario, "--sysid", str(v.sysid), "--port-base", port_base,
+                "--state-dir", str(self.out_dir / "state" / f"vessel-{v.sysid}")]))
+        return cmds
+
+    def start(self) -> None:
+        """Start every process (each in a new session: its own process group, away from the
+        terminal's Ctrl-C, which this launcher handles)."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        for name, argv in self.commands():
+            log = open(self.out_dir / f"{name}.log", "w", encoding="utf-8")
+            try:
+                popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                         start_new_session=True)
+            except BaseException:
+                log.close()
+                raise
+            self.children.append(_Child(name=name, popen=popen, log=log))
+
+    @property
+    def pids(self) -> list[int]:
+        return [c.popen.pid for c in self.children]
+
+    def exited(self) -> list[tuple[str, int]]:
+        """(name, exit status) of every process that has ended."""
+        return [(c.name, c.popen.returncode) for c in self.children if c.popen.poll() is not None]
+
+    def log_tail(self, name: str, *, lines: int = 3) -> str:
+        """The last lines of a process's log, joined on one line."""
+        try:
+            text = (self.out_dir / f"{name}.log").read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return ""
+        return " | ".join(line.strip() for line in text.strip().splitlines()[-lines:])
+
+    def _signal_all(self, sig: int) -> None:
+        for c in self.children:
+            if c.popen.poll() is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(c.popen.pid, sig)  # the group: whatever the child started too
+
+    async def stop(self, *, grace_s: float = STOP_GRACE_S) -> None:
+        """SIGTERM every process group, wait up to ``grace_s`` for all, SIGKILL the rest."""
+        self._signal_all(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and any(c.popen.poll() is None for c in self.children):
+            await asyncio.sleep(0.05)
+        self.kill_now()
+
+    def kill_now(self) -> None:
+        """SIGKILL whatever still runs and reap everything (synchronous: for ``finally``)."""
+        self._signal_all(signal.SIGKILL)
+        for c in self.children:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.popen.wait(timeout=5.0)
+            # the group may hold grandchildren after the leader died
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(c.popen.pid, signal.SIGKILL)
+            c.log.close()
+
+
+# ------------------------------------------------------------------------------------------------
+# The flight
+# ------------------------------------------------------------------------------------------------
+async def wait_for_positions(gcs, sysids, *, timeout_s: float) -> None:
+    """Until every vessel has reported a position (its simulator state has arrived)."""
+    from autopilot.gcs import VesselNotFound
+
+    try:
+        async with asyncio.timeout(timeout_s):
+            while any(gcs.vessels[s].lat_deg is None for s in sysids):
+                await asyncio.sleep(0.05)
+    except TimeoutError:
+        missing = [s for s in sysids if gcs.vessels[s].lat_deg is None]
+        raise VesselNotFound(f"vessel(s) {', '.join(map(str, missing))} report no position "
+                             f"after {timeout_s:g} s (is the simulator running?)") from None
+
+
+async def fly_scenario(
+    gcs,
+    scenario: Scenario,
+    *,
+    processes: FleetProcesses | None = None,
+    timeout_s: float,
+    on_tick: Callable[[], None] | None = None,
+    on_note: Callable[[str], None] | None = None,
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
+) -> Outcome:
+    """Fly the scenario's mission with the fleet ``gcs`` talks to (see the module's docstring);
+    ``on_tick`` is called every watch period (progress), ``on_note`` with each step's line.
+    Raises :class:`autopilot.gcs.GcsError` when a step is refused or unanswered and
+    :class:`FleetError` when a process dies before the mission starts."""
+    from autopilot import gcs as ground
+    from autopilot.missionfile import scenario_mission
+
+    note = on_note or (lambda text: None)
+    sysids = [v.sysid for v in scenario.vessels]
+    leader = scenario.leader.sysid
+    followers = [v.sysid for v in scenario.followers]
+    started = time.monotonic()
+
+    async def watched(aw, what: str):
+        """``aw``, but fail at once if a process dies meanwhile."""
+        task = asyncio.ensure_future(aw)
+        try:
+            while not task.done():
+                _check_processes(processes, what)
+                await asyncio.wait({task}, timeout=WATCH_PERIOD_S)
+            return task.result()
+        finally:
+            task.cancel()
+
+    await watched(gcs.wait_for_vessels(sysids, timeout_s=heartbeat_timeout_s), "waiting for heartbeats")
+    await watched(wait_for_positions(gcs, sysids, timeout_s=POSITION_TIMEOUT_S), "waiting for positions")
+    note(f"fleet up: {len(sysids)} vessel(s) heard in {time.monotonic() - started:.1f} s")
+    mission = scenario_mission(scenario)
+    await watched(gcs.upload_mission(leader, mission), "uploading the mission")
+    note(f"mission of {len(mission)} items accepted by leader {leader}")
+    await watched(ground.arm_all(gcs, sysids), "arming")
+    await watched(ground.start_fleet(gcs, leader=leader, followers=followers), "starting")
+    note(f"started: leader {leader} AUTO" + (f", followers {', '.join(map(str, followers))} FOLLOW"
+                                             if followers else ""))
+
+    last_seq = len(mission) - 1
+    while True:
+        if on_tick is not None:
+            on_tick()
+        lead = gcs.vessels.get(leader)
+        if ground.mission_complete(lead, last_seq=last_seq):
+            return Outcome(completed=True, reason="mission complete: the leader reached its last waypoint")
+        sim_times = [v.time_s for v in gcs.vessels.values() if v.time_s is not None]
+        if sim_times and max(sim_times) > scenario.mission.time_limit_s:
+            return Outcome(completed=False, reason=f"time limit: {scenario.mission.time_limit_s:g} s of "
+                                                   "simulation time passed")
+        if time.monotonic() - started > timeout_s:
+            return Outcome(completed=False, reason=f"timed out after {timeout_s:g} s (wall)")
+        if processes is not None and processes.exited():
+            name, status = processes.exited()[0]
+            return Outcome(completed=False, reason=f"{name} exited with status {status}: "
+                                                   f"{processes.log_tail(name)}")
+        lost = [s for s in sysids if s not in gcs.alive()]
+        if lost:
+            return Outcome(completed=False, reason=f"vessel(s) {', '.join(map(str, lost))} lost: no heartbeat "
+                                                   f"for {gcs.params.vessel_lost_s:g} s")
+        await gcs.wait_for_progress(timeout_s=WATCH_PERIOD_S)
+
+
+def _check_processes(processes: FleetProcesses | None, what: str) -> None:
+    if processes is None:
+        return
+    dead = processes.exited()
+    if dead:
+        name, status = dead[0]
+        raise FleetError(f"{name} exited with status {status} while {what}: {processes.log_tail(name)}")
+
+
+# ------------------------------------------------------------------------------------------------
+# ``fleetpilot run``
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class RunOptions:
+    scenario_path: Path
+    scenario: Scenario
+    out_dir: Path
+    port_base: int = 0
+    speedup: str = "max"
+    timeout_s: float | None = None  # None: the scenario's time limit + WALL_TIMEOUT_MARGIN_S
+    plots: bool = True
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunResult:
+    outcome: Outcome
+    metrics: dict
+    interrupted: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome.completed and not self.metrics.get("collisions") and not self.interrupted
+
+
+class EventRecorder:
+    """The ground station's STATUSTEXTs to ``gcs-events.jsonl`` (one JSON object a line,
+    flushed at once), passed on to ``then`` (the progress view)."""
+
+    def __init__(self, path: Path, then: Callable | None = None) -> None:
+        self._file: TextIO | None = open(path, "w", encoding="utf-8")
+        self._then = then
+
+    def __call__(self, event) -> None:
+        if self._file is not None:
+            self._file.write(json.dumps({"sysid": event.sysid, "t_s": event.time_s, "wall_s": event.wall_s,
+                                         "severity": event.severity_name, "text": event.text}) + "\n")
+            self._file.flush()
+        if self._then is not None:
+            self._then(event)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str], None] = print) -> RunResult:
+    """Start the fleet, fly the scenario, stop every process, write the outputs. ``view`` (a
+    :class:`autopilot.cli.gcs.FleetView`) shows progress. Cancellation (Ctrl-C, SIGTERM) stops
+    the fleet just the same and returns an interrupted result."""
+    from autopilot.cli.gcs import ViewGeometry
+    from autopilot.gcs import GcsError, GroundStation
+    from autopilot.missionfile import scenario_mission
+    from autopilot.report import GCS_EVENTS_FILE, write_report
+
+    scenario = options.scenario
+    ports = FleetPorts(port_base=options.port_base)
+    out_dir = options.out_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    timeout_s = options.timeout_s if options.timeout_s is not None else (
+        scenario.mission.time_limit_s + WALL_TIMEOUT_MARGIN_S)
+    recorder = EventRecorder(out_dir / GCS_EVENTS_FILE, then=view.event if view is not None else None)
+    wall_start = time.monotonic()
+    vessel_addrs = {v.sysid: (ports.host, ports.vessel_gcs(v.sysid)) for v in scenario.vessels}
+    try:
+        gcs = await GroundStation.open(local_addr=(ports.host, ports.gcs_output), vessel_addrs=vessel_addrs,
+                                       tlog_dir=out_dir, on_event=recorder)
+    except OSError as exc:
+        recorder.close()
+        raise FleetError(f"cannot listen on the ground-station port {ports.host}:{ports.gcs_output} "
+                         f"({exc.strerror or exc}); is another fleet using port base {ports.port_base}?") from None
+    if view is not None:
+        view.set_geometry(ViewGeometry.of(leader=scenario.leader.sysid, mission=scenario_mission(scenario),
+                                          scenario=scenario))
+    processes = FleetProcesses(scenario_path=options.scenario_path, scenario=scenario, ports=ports,
+                               out_dir=out_dir, speedup=options.speedup)
+    interrupted = False
+    try:
+        async with asyncio.TaskGroup() as tg:
+            heartbeat = tg.create_task(gcs.heartbeat_loop(), name="gcs-heartbeat")
+            try:
+                processes.start()
+                print_line(f"started the simulator and {len(scenario.vessels)} vessel process(es) "
+                           f"(port base {ports.port_base}); logs in {out_dir}")
+                outcome = await fly_scenario(
+                    gcs, scenario, processes=processes, timeout_s=timeout_s,
+                    on_tick=(lambda: view.update(gcs)) if view is not None else None,
+                    on_note=view.note if view is not None else print_line)
+                if view is not None:
+                    view.update(gcs, force=True)
+            except (GcsError, FleetError) as exc:
+                outcome = Outcome(completed=False, reason=str(exc))
+            except asyncio.CancelledError:
+                asyncio.current_task().uncancel()  # handled here: stop the fleet, write what there is
+                interrupted = True
+                outcome = Outcome(completed=False, reason="interrupted")
+            finally:
+                heartbeat.cancel()
+                await _stop_uncancellable(processes)
+    finally:
+        processes.kill_now()
+        await gcs.close()
+        recorder.close()
+    wall_time_s = time.monotonic() - wall_start
+    metrics = write_report(scenario=scenario, out_dir=out_dir, completed=outcome.completed,
+                           wall_time_s=wall_time_s, plots=options.plots and not interrupted)
+    return RunResult(outcome=outcome, metrics=metrics, interrupted=interrupted)
+
+
+async def _stop_uncancellable(processes: FleetProcesses) -> None:
+    """Stop the processes even if this task is cancelled again meanwhile (a second Ctrl-C)."""
+    stopping = asyncio.ensure_future(processes.stop())
+    try:
+        await asyncio.shield(stopping)
+    except asyncio.CancelledError:
+        processes.kill_now()
+        raise
+
+
+def speedup_arg(text: str) -> str:
+    """``--speedup``: "max" or a positive finite number (kept as given, for the simulator)."""
+    if text == "max":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"--speedup must be a positive number or 'max', got {text!r}") from None
+    if not (value > 0.0 and math.isfinite(value)):
+        raise ValueError(f"--speedup must be a positive number or 'max', got {text!r}")
+    return text
