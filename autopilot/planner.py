@@ -310,6 +310,8 @@ def _check_safety_distance(safety_distance_m: float | None) -> float:
 
 def _as_points(points) -> list:
     arr = np.asarray(points, dtype=float)
+    if arr.size == 0:
+        return []
     if arr.ndim == 1 and arr.size == 2:
         arr = arr.reshape(1, 2)
     if arr.ndim != 2 or arr.shape[1] != 2:
@@ -387,11 +389,21 @@ def _march(speed: np.ndarray, goal_cell: tuple[int, int]) -> tuple[np.ndarray, n
     centre would have, so that it is the unique minimum. ``valid`` is False on land and where
     water does not reach.
     """
-    phi = np.ones(speed.shape)
-    phi[goal_cell] = -1.0
-    t = skfmm.travel_time(phi, speed, dx=1.0)
-    valid = ~np.ma.getmaskarray(t)
-    t_cells = np.ma.getdata(t)
+    ny, nx = speed.shape
+    giy, gix = goal_cell
+    if not any(0 <= iy < ny and 0 <= ix < nx and speed[iy, ix] > 0.0
+               for iy, ix in ((giy - 1, gix), (giy + 1, gix), (giy, gix - 1), (giy, gix + 1))):
+        # a goal cell walled in by land: water reaches no other cell (and scikit-fmm finds no
+        # zero contour to start from)
+        valid = np.zeros(speed.shape, dtype=bool)
+        valid[goal_cell] = True
+        t_cells = np.zeros(speed.shape)
+    else:
+        phi = np.ones(speed.shape)
+        phi[goal_cell] = -1.0
+        t = skfmm.travel_time(phi, speed, dx=1.0)
+        valid = ~np.ma.getmaskarray(t)
+        t_cells = np.ma.getdata(t)
     t_cells[goal_cell] = -0.5 / speed[goal_cell]
     return t_cells, valid
 
