@@ -29,8 +29,28 @@ def test_the_example_files_hold_the_same_mission(missions_dir):
     assert (home.seq, home.command, home.frame) == (0, mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_GLOBAL)
     assert (home.lat_deg, home.lon_deg) == (30.0, 122.0)
     waypoints = [it for it in wpl[1:] if it.is_nav_waypoint]
-    assert len(waypoints) == 4 and all(it.params[1] == 50.0 for it in waypoints)
+    assert len(waypoints) == 5 and all(it.params[1] == 50.0 for it in waypoints)
     assert [it.seq for it in wpl] == list(range(len(wpl)))
+
+
+def test_the_island_crossing_is_on_the_water_of_the_island_chart(missions_dir):
+    """missions/island-crossing.* is a route across missions/paper-fms-route.toml's chart."""
+    scenario = load_scenario(missions_dir / "paper-fms-route.toml")
+    for it in read_mission_file(missions_dir / "island-crossing.plan"):
+        xy = scenario.chart.local_of(it.lat_deg, it.lon_deg)
+        assert scenario.chart.contains(xy) and scenario.chart.clearance_m(xy)[0] > 300.0
+
+
+@pytest.mark.parametrize("suffix", [".plan", ".waypoints"])
+def test_the_paper_obstacles_mission_files_are_that_scenarios_mission(missions_dir, suffix):
+    """What ``fleetpilot gcs upload`` sends after ``fleetpilot up missions/paper-obstacles.toml``
+    is what ``fleetpilot run`` would send."""
+    ours = read_mission_file(missions_dir / f"paper-obstacles{suffix}")
+    expected = scenario_mission(load_scenario(missions_dir / "paper-obstacles.toml"))
+    assert [(it.seq, it.frame, it.command, it.params) for it in ours] == \
+        [(it.seq, it.frame, it.command, it.params) for it in expected]
+    for a, b in zip(ours, expected):
+        assert (a.lat_deg, a.lon_deg) == (pytest.approx(b.lat_deg, abs=1e-7), pytest.approx(b.lon_deg, abs=1e-7))
 
 
 def test_an_item_without_a_position(tmp_path):
