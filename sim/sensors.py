@@ -30,7 +30,6 @@ import numpy as np
 from autopilot.chart import Chart
 from autopilot.hil import SECTOR_COUNT, SECTOR_INCREMENT_DEG
 
-SECTOR_HALF_WIDTH_RAD = math.radians(SECTOR_INCREMENT_DEG / 2.0)
 
 
 def sector_bearings_rad() -> np.ndarray:
@@ -43,9 +42,6 @@ def _read_only(a: np.ndarray) -> np.ndarray:
     return a
 
 
-#: east and north components of the sector centres' unit vectors (constants, read-only)
-_SECTOR_EAST = _read_only(np.sin(sector_bearings_rad()))
-_SECTOR_NORTH = _read_only(np.cos(sector_bearings_rad()))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,20 +93,27 @@ def circle_ranges_m(
         return out
     d, rho = dist[ii, jj], rad[jj]
     inside = d <= rho
-    d_safe = np.where(inside, rho, d)
-    # |alpha|: angle between each sector centre and the circle's bearing, from the dot product
-    cos_alpha = ((dx[ii, jj] / d_safe)[:, None] * _SECTOR_EAST[None, :]
-                 + (dy[ii, jj] / d_safe)[:, None] * _SECTOR_NORTH[None, :])
-    alpha = np.arccos(np.minimum(np.maximum(cos_alpha, -1.0), 1.0))
-    a_near = np.maximum(alpha - SECTOR_HALF_WIDTH_RAD, 0.0)  # offset in the span closest to the centre
-    half_angle = np.arcsin(np.minimum(rho / d_safe, 1.0))
+    # each pair touches only the sectors within its angular half-width gamma of its bearing beta:
+    # compute those (a window of W sectors per pair), not all 72
+    beta_deg = np.degrees(np.arctan2(dx[ii, jj], dy[ii, jj]))
+    gamma_rad = np.arcsin(np.minimum(rho / np.where(inside, rho, d), 1.0))
+    half_deg = np.degrees(gamma_rad) + SECTOR_INCREMENT_DEG / 2.0
+    first = np.ceil((beta_deg - half_deg) / SECTOR_INCREMENT_DEG).astype(np.int64)
+    count = np.floor((beta_deg + half_deg) / SECTOR_INCREMENT_DEG).astype(np.int64) - first + 1
+    first[inside], count[inside] = 0, SECTOR_COUNT
+    count = np.minimum(count, SECTOR_COUNT)
+    window = np.arange(int(count.max()))
+    sector = first[:, None] + window[None, :]  # (P, W), not yet wrapped
+    valid = window[None, :] < count[:, None]
+    # offset from beta to the nearest bearing of each sector's span, radians
+    alpha_deg = np.abs((sector * SECTOR_INCREMENT_DEG - beta_deg[:, None] + 180.0) % 360.0 - 180.0)
+    a_near = np.radians(np.maximum(alpha_deg - SECTOR_INCREMENT_DEG / 2.0, 0.0))
     chord = np.sqrt(np.maximum(rho[:, None] ** 2 - (d[:, None] * np.sin(a_near)) ** 2, 0.0))
-    ranges = np.where(a_near <= half_angle[:, None], d[:, None] * np.cos(a_near) - chord, np.inf)
+    ranges = np.where(a_near <= gamma_rad[:, None], d[:, None] * np.cos(a_near) - chord, np.inf)
     ranges[inside] = 0.0
     ranges[ranges > range_m] = np.inf
-    # ii is sorted (np.nonzero is row-major): reduce each observer's pairs with one reduceat
-    starts = np.flatnonzero(np.concatenate(([True], ii[1:] != ii[:-1])))
-    out[ii[starts]] = np.minimum.reduceat(ranges, starts, axis=0)
+    flat = out.reshape(-1)  # a view: scatter the window's minima into (observer, sector)
+    np.minimum.at(flat, (ii[:, None] * SECTOR_COUNT + sector % SECTOR_COUNT)[valid], ranges[valid])
     return out
 
 

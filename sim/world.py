@@ -16,8 +16,9 @@ Collisions (each episode reported once, when it begins; it ends when the contact
   one event per pair, with ``sysid`` the lower of the two.
 
 Clearances kept over the run (for ``sim-summary.json``): the least distance from any vessel's
-centre to any obstacle's edge or to land (a land cell's square, or the chart's edge), and the
-least centre-to-centre distance between two vessels.
+centre to any obstacle's edge or to land (a land cell's square, or the chart's edge; negative
+when a centre went inside an obstacle's circle, 0 on land), and the least centre-to-centre
+distance between two vessels.
 """
 
 from __future__ import annotations

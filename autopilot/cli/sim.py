@@ -44,7 +44,9 @@ def _seconds(lo_open: bool):
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("sim", help="run the software-in-the-loop simulator (HIL over UDP, lockstep)",
-                              description=__doc__.splitlines()[0])
+                              description="The software-in-the-loop simulator: HIL_STATE_QUATERNION and "
+                                          "OBSTACLE_DISTANCE to each vessel's autopilot, HIL_ACTUATOR_CONTROLS back, "
+                                          "in lockstep over UDP.")
     p.add_argument("scenario", metavar="SCENARIO", type=Path, help="scenario file (TOML)")
     p.add_argument("--port-base", type=int, default=0, metavar="N", help="shift every port by N (default 0)")
     p.add_argument("--speedup", type=_speedup, default=None, metavar="X|max",
