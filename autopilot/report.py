@@ -373,10 +373,13 @@ def draw_trajectory(
         if chart.land.any():
             ax.imshow(np.where(chart.land, 1.0, np.nan), origin="lower", extent=(x0, x1, y0, y1), cmap="Greys",
                       vmin=0.0, vmax=1.6, interpolation="nearest", zorder=0)
-        for o in scenario.obstacles:
-            ax.add_patch(Circle(o.xy_m, o.collision_radius_m, facecolor="tab:red", alpha=0.18, edgecolor="tab:red"))
+        for k, o in enumerate(scenario.obstacles):
+            first = k == 0
+            ax.add_patch(Circle(o.xy_m, o.collision_radius_m, facecolor="tab:red", alpha=0.18, edgecolor="tab:red",
+                                label="obstacle, collision radius" if first else None))
             ax.add_patch(Circle(o.xy_m, o.collision_radius_m + scenario.sensing.range_m, fill=False,
-                                edgecolor="tab:red", linestyle=":", linewidth=0.8, alpha=0.6))
+                                edgecolor="tab:red", linestyle=":", linewidth=0.8, alpha=0.6,
+                                label="sensing range" if first else None))
             ax.plot(*o.xy_m, marker="x", color="tab:red", markersize=8, linestyle="none")
         leader = scenario.leader.sysid
         colors = plt.get_cmap("tab10")
@@ -430,7 +433,7 @@ def draw_formation_error(
                 continue
             track = tracks[sysid]
             color = colors((k % 9) + 1)
-            ax.plot(track.t_s / 60.0, track.slot_error_m, color=color, linewidth=1.1, label=f"follower {sysid}")
+            ax.plot(track.t_s / 60.0, np.maximum(track.slot_error_m, 1e-3), color=color, linewidth=1.1, label=f"follower {sysid}")
             for ep in episodes:
                 if ep.sysid == sysid:
                     ax.axvspan(ep.start_s / 60.0, ep.end_s / 60.0, color=color, alpha=0.15, linewidth=0)
@@ -441,7 +444,8 @@ def draw_formation_error(
                        label=f"converged {converged_s / 60.0:.1f} min")
         ax.set_xlabel("time (min)")
         ax.set_ylabel("slot error (m)")
-        ax.set_yscale("symlog", linthresh=max(1.0, scenario.formation.tolerance_m))
+        ax.set_yscale("log")  # errors span kilometres at the start to metres in formation
+        ax.set_ylim(bottom=scenario.formation.tolerance_m / 20.0)
         ax.set_title(f"{scenario.name}: position error of each follower (shaded: avoidance)")
         ax.grid(True, linewidth=0.3, alpha=0.5)
         if followers:
