@@ -10,7 +10,8 @@ One asyncio event loop; three :class:`~autopilot.link.MavEndpoint` sockets:
   telemetry goes to ``ports.gcs_output`` and to every address heard in the last
   :data:`GCS_ADDRESS_TTL_S`. Mission, command and parameter protocols.
 - **peer link** (bound to ``ports.vessel_peer(sysid)``): this vessel's GLOBAL_POSITION_INT to
-  every other vessel's peer port at 5 Hz of the vessel's clock; peers' latest messages kept.
+  every other vessel's peer port at 5 Hz of the vessel's clock; what peers send goes into an
+  :class:`autopilot.peers.PeerTable` (stamped on receipt, vessel clock) for the formation laws.
 
 The vessel's clock is simulation time (HIL ``time_usec``) while the simulator runs, wall time
 when no state has come for ``SIM_TIMEOUT_S``; telemetry rates and ``time_boot_ms`` use it.
@@ -44,6 +45,7 @@ from autopilot.link import Address, MavEndpoint, TlogWriter
 from autopilot.mission import Client, Mission, MissionRefusal, MissionServer, home_item, mission_from_json
 from autopilot.modes import Mode, base_mode_flags, mode_name, system_status
 from autopilot.params import PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
+from autopilot.peers import PeerState, PeerTable
 from autopilot.persist import StateDir, StateFileError
 from autopilot.ports import FleetPorts
 from autopilot.scenario import Scenario
@@ -113,7 +115,9 @@ class VesselProcess:
 
         self.nav: NavState | None = None
         self.scan: SectorScan | None = None
-        self.peers: dict[int, tuple[mavlink.MAVLink_message, float]] = {}
+        self.peers = PeerTable()
+        self._peer_sysids = frozenset(v.sysid for v in self.scenario.vessels if v.sysid != self.sysid)
+        self.invalid_peer_messages = 0
         self._last_time_usec = 0
         self._last_state_wall_s: float | None = None
         self._throttle = 0.0
@@ -360,9 +364,22 @@ class VesselProcess:
     # Peer link
     # ==========================================================================================
     def _on_peer_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        """A peer's GLOBAL_POSITION_INT into the peer table (stamped on receipt, vessel clock);
+        from a sysid not in the scenario, or with non-finite fields, it is counted and dropped."""
         src = msg.get_srcSystem()
-        if msg.get_type() == "GLOBAL_POSITION_INT" and src != self.sysid:
-            self.peers[src] = (msg, self.vessel_time_s)
+        if msg.get_type() != "GLOBAL_POSITION_INT" or src == self.sysid:
+            return
+        if src not in self._peer_sysids:
+            self.invalid_peer_messages += 1
+            return
+        xy = self.chart.local_of(msg.lat * 1e-7, msg.lon * 1e-7)
+        vel = (msg.vy * 0.01, msg.vx * 0.01)  # vy east, vx north
+        heading = math.radians(msg.hdg * 0.01) if msg.hdg != 65535 else math.atan2(vel[0], vel[1])
+        try:
+            self.peers.update(PeerState(sysid=src, xy_m=xy, velocity_xy_mps=vel, heading_rad=heading,
+                                        time_s=self.vessel_time_s))
+        except ValueError:
+            self.invalid_peer_messages += 1
 
     def _send_peer_state(self, nav: NavState) -> None:
         if self._peer is None:
