@@ -296,3 +296,23 @@ def test_sigterm_closes_every_socket_and_exits_0(fleet):
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind((fleet.ports.host, port))  # free again
         s.close()
+
+
+def test_gcs_failsafe_holds_when_fs_gcs_action_is_1(fleet):
+    fleet.vessel()
+    listener = fleet.gcs(bind_port=fleet.ports.gcs_output)  # the 14550 listener, silent from now on
+    gcs = fleet.gcs()
+    assert gcs.param_set("FS_GCS_ACTION", 1) == 1.0
+    assert gcs.param_set("GCS_TIMEOUT_S", 1.0) == 1.0
+    assert gcs.set_mode(FOLLOW) == mavlink.MAV_RESULT_ACCEPTED
+    # every ground station falls silent: after GCS_TIMEOUT_S the vessel holds and says so
+    texts = []
+    hold = None
+    for msg in listener.messages(6.0):
+        if msg.get_type() == "STATUSTEXT":
+            texts.append(msg.text)
+        if msg.get_type() == "HEARTBEAT" and msg.custom_mode == HOLD and texts:
+            hold = msg
+            break
+    assert any("ground station lost" in t for t in texts), texts
+    assert hold is not None
