@@ -65,7 +65,10 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.formation import formation_slots_fwd_stbd_m
-from autopilot.gcs import GcsError, GcsParams, GroundStation, Refused, VesselTelemetry, mode_name, slot_error_m
+from autopilot.gcs import (
+    SLOT_ERROR_VALUE_NAME, GcsError, GcsParams, GroundStation, Refused, StatusEvent, VesselTelemetry, mode_name,
+    slot_error_m,
+)
 from autopilot.geo import GeoOrigin
 from autopilot.link import Address, parse_udp_url
 from autopilot.ports import FleetPorts
@@ -82,8 +85,6 @@ DEFAULT_FLEET = "fleet"
 DEFAULT_MQTT_PORT = 1883
 ONLINE = "online"
 OFFLINE = "offline"
-#: what the vessel's NAMED_VALUE_FLOAT for its slot error is called (MAVLink name, <= 10 chars)
-SLOT_ERROR_NAME = "SLOT_ERR"
 
 EVENT_KINDS = ("mission_accepted", "waypoint_reached", "avoidance_entered", "avoidance_left",
                "virtual_obstacle", "failsafe", "collision", "statustext", "bridge_dropped")
@@ -259,20 +260,12 @@ def to_json(obj: Mapping[str, Any]) -> bytes:
     return json.dumps(clean(obj), separators=(",", ":"), allow_nan=False).encode()
 
 
-def course_over_ground_rad(*, vel_north_mps: float, vel_east_mps: float, heading_rad: float | None,
-                           still_below_mps: float = 0.05) -> float | None:
-    """Course over ground, radians clockwise from north in [0, 2 pi): the velocity's direction,
-    else (nearly stopped) the heading, else None."""
-    if math.hypot(vel_north_mps, vel_east_mps) >= still_below_mps:
-        return math.atan2(vel_east_mps, vel_north_mps) % (2.0 * math.pi)
-    return None if heading_rad is None else heading_rad % (2.0 * math.pi)
-
-
-def state_payload(*, telemetry: VesselTelemetry, course_rad: float | None, origin: GeoOrigin | None,
+def state_payload(*, telemetry: VesselTelemetry, origin: GeoOrigin | None,
                   slot_error_m: float | None) -> dict[str, Any]:
     """The ``state`` JSON of one vessel. ``t_s`` simulation time (s); ``lat_deg``/``lon_deg``
     WGS84; ``x_m``/``y_m`` local frame (x east, y north, m, from the scenario's ``world.origin``;
-    null without a scenario); ``course_deg`` over ground, clockwise from north in [0, 360);
+    null without a scenario); ``course_deg`` over ground (the heading when nearly stopped: the
+    ground station's ``course_rad``), clockwise from north in [0, 360);
     ``speed_mps`` over ground; ``mode`` Rover's name of ``custom_mode``; ``armed``;
     ``slot_error_m`` distance to the formation slot (null when unknown)."""
     v = telemetry
@@ -285,7 +278,7 @@ def state_payload(*, telemetry: VesselTelemetry, course_rad: float | None, origi
         "lon_deg": None if v.lon_deg is None else round(v.lon_deg, 7),
         "x_m": x_m,
         "y_m": y_m,
-        "course_deg": None if course_rad is None else round(math.degrees(course_rad) % 360.0, 2),
+        "course_deg": None if v.course_rad is None else round(math.degrees(v.course_rad) % 360.0, 2),
         "speed_mps": None if v.speed_mps is None else round(v.speed_mps, 3),
         "mode": mode_name(v.custom_mode),
         "armed": v.armed,
@@ -521,7 +514,8 @@ class JsonlTail:
 # ------------------------------------------------------------------------------------------------
 class _ObservedStation(GroundStation):
     """A :class:`GroundStation` that also hands every message of a known vessel to ``observer``
-    (after its own bookkeeping)."""
+    (after its own bookkeeping): the bridge needs MISSION_ITEM_REACHED as it arrives and the
+    time of each SLOT_ERR, which :class:`VesselTelemetry` does not keep."""
 
     observer: Callable[[VesselTelemetry, mavlink.MAVLink_message], None] | None = None
 
@@ -532,13 +526,11 @@ class _ObservedStation(GroundStation):
 
 
 @dataclass(kw_only=True)
-class _Track:
-    """What the bridge keeps of a vessel beyond :class:`VesselTelemetry` (monotonic seconds)."""
+class _SlotReport:
+    """A vessel's own slot error (NAMED_VALUE_FLOAT SLOT_ERR), m, and when it came (monotonic s)."""
 
-    vel_ne_mps: tuple[float, float] = (0.0, 0.0)
-    heading_rad: float | None = None
-    slot_error_m: float | None = None
-    slot_error_monotonic_s: float = -math.inf
+    slot_error_m: float
+    monotonic_s: float
 
 
 async def _wait_for(event: asyncio.Event, timeout_s: float) -> bool:
@@ -563,7 +555,7 @@ class Bridge:
         self.statuses: dict[int, str] = {}
         self.station: _ObservedStation | None = None
         self._inbox: asyncio.Queue[bytes] = asyncio.Queue(maxsize=params.command_queue_max)
-        self._tracks: dict[int, _Track] = {}
+        self._slot_reports: dict[int, _SlotReport] = {}
         self._command_locks: dict[int, asyncio.Lock] = {}
         self._stopping = asyncio.Event()
         self._rng = random.Random()
@@ -593,7 +585,7 @@ class Bridge:
             mode, addr = parse_udp_url(self.setup.connect_url or f"udpin:0.0.0.0:{self.setup.ports.gcs_output}")
             local, remote = (addr, None) if mode == "udpin" else ((self.setup.ports.host, 0), addr)
         station = await _ObservedStation.open(local_addr=local, remote_addr=remote, vessel_addrs=self._vessel_addrs,
-                                              params=gcs_params)
+                                              params=gcs_params, on_event=self._on_status_event)
         station.observer = self._on_vessel_message
         self.station = station
 
@@ -616,6 +608,8 @@ class Bridge:
                 mqtt_side = tg.create_task(self._mqtt_side(), name="mqtt")
                 await stop.wait()  # the process's lifetime: until SIGINT/SIGTERM
                 LOG.info("stopping: publishing offline statuses")
+                for task in mavlink_side:  # nothing new comes in; what is queued is still sent
+                    task.cancel()
                 for sysid in self.statuses:
                     self.statuses[sysid] = OFFLINE
                 self._stopping.set()
@@ -625,8 +619,6 @@ class Bridge:
                 except TimeoutError:
                     LOG.warning("the broker did not take the offline statuses within %g s",
                                 self.params.shutdown_timeout_s)
-                for task in mavlink_side:
-                    task.cancel()
         finally:
             await self.station.close()
 
@@ -638,21 +630,18 @@ class Bridge:
         return sorted(self.station.vessels) if self.station is not None else []
 
     def _on_vessel_message(self, v: VesselTelemetry, msg: mavlink.MAVLink_message) -> None:
-        track = self._tracks.setdefault(v.sysid, _Track())
         mtype = msg.get_type()
-        if mtype == "GLOBAL_POSITION_INT":
-            track.vel_ne_mps = (msg.vx * 0.01, msg.vy * 0.01)
-            track.heading_rad = None if msg.hdg == 65535 else math.radians(msg.hdg * 0.01)
-        elif mtype == "NAMED_VALUE_FLOAT":
-            if msg.name.rstrip("\x00") == SLOT_ERROR_NAME and math.isfinite(msg.value):
-                track.slot_error_m, track.slot_error_monotonic_s = float(msg.value), time.monotonic()
-        elif mtype == "STATUSTEXT":
-            text = msg.text.rstrip("\x00")  # (a chunked text arrives as one event per chunk)
-            kind, extra = statustext_event(text)
-            self._event(event_payload(t_s=v.time_s, sysid=v.sysid, kind=kind, text=text, **extra))
+        if mtype == "NAMED_VALUE_FLOAT":
+            if msg.name.rstrip("\x00") == SLOT_ERROR_VALUE_NAME and math.isfinite(msg.value):
+                self._slot_reports[v.sysid] = _SlotReport(slot_error_m=float(msg.value), monotonic_s=time.monotonic())
         elif mtype == "MISSION_ITEM_REACHED":
             self._event(event_payload(t_s=v.time_s, sysid=v.sysid, kind="waypoint_reached",
                                       text=f"waypoint {msg.seq} reached", seq=msg.seq))
+
+    def _on_status_event(self, status: StatusEvent) -> None:
+        """A vessel's STATUSTEXT (whole: the ground station joins MAVLink 2 chunks) as an event."""
+        kind, extra = statustext_event(status.text)
+        self._event(event_payload(t_s=status.time_s, sysid=status.sysid, kind=kind, text=status.text, **extra))
 
     def _event(self, payload: Mapping[str, Any]) -> None:
         self.outbox.put_event(Publication(topic=self.topics.events, payload=to_json(payload), qos=1))
@@ -684,8 +673,11 @@ class Bridge:
         assert self.station is not None
         while True:
             now = time.monotonic()
+            self.station.events.clear()  # the ground station's STATUSTEXT history: not kept here
             for sysid in self.known_sysids():
                 v = self.station.vessels.get(sysid)
+                if v is not None:
+                    v.events.clear()
                 online = v is not None and v.age_s(now) <= self.params.vessel_lost_s
                 status = ONLINE if online else OFFLINE
                 if self.statuses.get(sysid) != status:
@@ -697,36 +689,26 @@ class Bridge:
             await asyncio.sleep(self.params.state_period_s)
 
     def _state_of(self, v: VesselTelemetry, now_monotonic_s: float) -> dict[str, Any]:
-        track = self._tracks.get(v.sysid, _Track())
-        course = course_over_ground_rad(vel_north_mps=track.vel_ne_mps[0], vel_east_mps=track.vel_ne_mps[1],
-                                        heading_rad=track.heading_rad)
         scenario = self.setup.scenario
         origin = scenario.world.origin if scenario is not None else None
-        return state_payload(telemetry=v, course_rad=course, origin=origin,
-                             slot_error_m=self._slot_error_m(v, course, now_monotonic_s))
+        return state_payload(telemetry=v, origin=origin, slot_error_m=self._slot_error_m(v, now_monotonic_s))
 
-    def _slot_error_m(self, v: VesselTelemetry, course_rad: float | None, now_monotonic_s: float) -> float | None:
+    def _slot_error_m(self, v: VesselTelemetry, now_monotonic_s: float) -> float | None:
         """The vessel's own SLOT_ERR if fresh, else from the scenario's slot and the leader's
         fresh position and course over ground, else None."""
-        track = self._tracks.get(v.sysid)
-        if track is not None and now_monotonic_s - track.slot_error_monotonic_s <= self.params.vessel_lost_s:
-            return track.slot_error_m
+        report = self._slot_reports.get(v.sysid)
+        if report is not None and now_monotonic_s - report.monotonic_s <= self.params.vessel_lost_s:
+            return report.slot_error_m
         scenario = self.setup.scenario
         if scenario is None or v.sysid not in self._slots or self.station is None or v.lat_deg is None:
             return None
         leader = self.station.vessels.get(scenario.leader.sysid)
-        leader_track = self._tracks.get(scenario.leader.sysid)
-        if leader is None or leader_track is None or leader.lat_deg is None \
+        if leader is None or leader.lat_deg is None or leader.lon_deg is None or leader.course_rad is None \
                 or leader.age_s(now_monotonic_s) > self.params.vessel_lost_s:
-            return None
-        leader_course = course_over_ground_rad(vel_north_mps=leader_track.vel_ne_mps[0],
-                                               vel_east_mps=leader_track.vel_ne_mps[1],
-                                               heading_rad=leader_track.heading_rad)
-        if leader_course is None:
             return None
         origin = scenario.world.origin
         return slot_error_m(leader_xy_m=origin.to_local_m(leader.lat_deg, leader.lon_deg),
-                            leader_course_rad=leader_course,
+                            leader_course_rad=leader.course_rad,
                             follower_xy_m=origin.to_local_m(v.lat_deg, v.lon_deg),
                             slot_fwd_stbd_m=self._slots[v.sysid])
 
@@ -807,8 +789,9 @@ class Bridge:
                                     keepalive=p.mqtt_keepalive_s, timeout=p.mqtt_timeout_s)
             try:
                 async with client:
-                    if attempt:
-                        LOG.info("%s: connected to the broker again after %d failed attempt(s)", role, attempt)
+                    if role == "bridge":
+                        LOG.info("connected to the broker %s:%d%s", self.setup.mqtt_host, self.setup.mqtt_port,
+                                 f" after {attempt} failed attempt(s)" if attempt else "")
                     attempt = 0
                     await work(client)
                     await client.publish(will_topic, OFFLINE, qos=1, retain=True, timeout=p.mqtt_timeout_s)
@@ -817,8 +800,10 @@ class Bridge:
                 reason = "; ".join(str(e) for e in group.exceptions)
             delay_s = reconnect_delay_s(attempt, min_s=p.reconnect_min_s, max_s=p.reconnect_max_s, rng=self._rng)
             if attempt == 0 or delay_s >= 1.0:
-                LOG.warning("%s: broker %s:%d unavailable (%s); retrying in %.1f s", role, self.setup.mqtt_host,
-                            self.setup.mqtt_port, reason, delay_s)
+                # one voice for the broker: the presence sessions fail and retry alike, quietly
+                level = logging.WARNING if role == "bridge" else logging.DEBUG
+                LOG.log(level, "%s: broker %s:%d unavailable (%s); retrying in %.1f s", role,
+                        self.setup.mqtt_host, self.setup.mqtt_port, reason, delay_s)
             attempt += 1
             await _wait_for(self._stopping, delay_s)
 

@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.bridge import (
     BridgeParams, CommandError, JsonlTail, Outbox, Publication, ShoreCommand, Topics, bridge_command,
-    collision_event, command_plan, course_over_ground_rad, parse_command, parse_mqtt_url, reconnect_delay_s,
+    collision_event, command_plan, parse_command, parse_mqtt_url, reconnect_delay_s,
     state_payload, statustext_event,
 )
 from autopilot.formation import formation_slots_fwd_stbd_m, slot_offset_xy_m
@@ -34,7 +34,7 @@ from autopilot.geo import GeoOrigin
 from autopilot.link import Address, MavEndpoint
 from autopilot.ports import FleetPorts
 from autopilot.scenario import load_scenario
-from broker import Mosquitto, mosquitto_binary
+from broker import Mosquitto, free_tcp_port, mosquitto_binary
 
 HOLD, FOLLOW, AUTO = 4, 6, 10
 ORIGIN = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
@@ -403,7 +403,7 @@ def test_broker_restart_mid_run_messages_resume_and_drops_are_reported(broker, s
         for sysid in fleet:
             await shore.wait_for(f"state of vessel {sysid}", lambda r, s=sysid: r.topic == t.state(s))
         broker.stop()
-        await asyncio.sleep(2.5)  # 3 vessels x 2 Hz x 2.5 s of states against a queue of 4
+        await asyncio.sleep(1.5)  # 3 vessels x 2 Hz x 1.5 s of states against a queue of 4
         broker.start()
         back_s = time.monotonic()
         for sysid in fleet:
@@ -553,6 +553,99 @@ def test_without_a_scenario_it_listens_like_a_ground_station(broker, start_bridg
     assert bridge.poll() is None
 
 
+@pytest.mark.e2e
+def test_without_a_broker_the_bridge_still_heartbeats_the_vessels_and_stops_cleanly(start_bridge, fleet_ports,
+                                                                                  write_scenario):
+    """Never in the way: with no broker at all the MAVLink side runs (the vessels hear the bridge
+    and stream to it) while the MQTT side retries; SIGTERM stops it at once with status 0."""
+    scenario_path = write_scenario(SCENARIO)
+    bridge = start_bridge("--mqtt", f"mqtt://127.0.0.1:{free_tcp_port()}", str(scenario_path),
+                          "--port-base", str(fleet_ports.port_base))
+
+    async def main() -> None:
+        vessel = StandIn(sysid=1, port=fleet_ports.vessel_gcs(1), xy_m=(0.0, 0.0), custom_mode=HOLD)
+        await vessel.open()
+        try:
+            async with asyncio.timeout(20.0):
+                while not vessel._dests():  # the bridge's HEARTBEAT (MAV_TYPE_GCS) reached the vessel
+                    await asyncio.sleep(0.1)
+        finally:
+            vessel.close()
+
+    asyncio.run(main())
+    time.sleep(1.0)
+    assert bridge.poll() is None
+    bridge.send_signal(signal.SIGTERM)
+    assert bridge.wait(timeout=15) == 0, log_of(bridge)
+    assert "unavailable" in log_of(bridge) and "Traceback" not in log_of(bridge)
+
+
+@pytest.mark.e2e
+def test_with_real_vessels_of_fleetpilot_up(broker, start_bridge, fleet_ports, write_scenario, tmp_path):
+    """The mission with the real processes: ``fleetpilot up``, the bridge on the scenario, a
+    mission uploaded and the fleet armed by ``fleetpilot gcs``, then started from shore over
+    MQTT; state, status and events (mission accepted, waypoint reached) come back."""
+    from test_fleet import LEADER_AND_FOLLOWER, fleetpilot, kill_leftovers, stop, wait_for_line
+
+    from autopilot.missionfile import scenario_mission, write_mission_file
+
+    path = write_scenario(LEADER_AND_FOLLOWER)  # "pair": a leader and a follower, 700 m east
+    mission = tmp_path / "pair.waypoints"
+    write_mission_file(mission, scenario_mission(load_scenario(path)))
+    connect = ["--connect", f"udpin:127.0.0.1:{fleet_ports.gcs_output}", "--wait-s", "20"]
+    up = subprocess.Popen(fleetpilot("up", path, "--speedup", "20", "--port-base", fleet_ports.port_base),
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    seen: list[str] = []
+    try:
+        wait_for_line(up, "Ctrl-C stops the fleet", timeout_s=120, seen=seen)
+        out_dir = next(line.split(": ", 1)[1].strip() for line in seen if "logs and simulator outputs" in line)
+        bridge = start_bridge("--mqtt", broker.url, str(path), "--port-base", str(fleet_ports.port_base),
+                              "--sim-events", str(tmp_path / out_dir / "sim-events.jsonl"))
+
+        async def main() -> None:
+            shore = Shore(broker, fleet="pair")
+            t = shore.topics
+
+            async def gcs(*action: str) -> None:
+                step = await asyncio.to_thread(subprocess.run, fleetpilot("gcs", *action, *connect),
+                                               capture_output=True, text=True, timeout=90)
+                assert step.returncode == 0, (action, step.stdout, step.stderr)
+
+            async with asyncio.TaskGroup() as tg:
+                listener = tg.create_task(shore.run())
+                for sysid in (1, 2):
+                    await shore.wait_for(f"{t.status(sysid)} online", lambda r, s=sysid: r.topic == t.status(s)
+                                         and r.payload == b"online", timeout_s=30.0)
+                    await shore.wait_for(f"state of vessel {sysid}", lambda r, s=sysid: r.topic == t.state(s))
+                await gcs("upload", str(mission))
+                await shore.wait_for("mission accepted", lambda r: r.topic == t.events
+                                     and r.json()["kind"] == "mission_accepted" and r.json()["sysid"] == 1)
+                await gcs("arm")
+                await shore.publish(t.cmd, json.dumps({"id": "f", "cmd": "start", "sysid": 2}))
+                assert (await shore.ack("f"))["ok"] is True
+                await shore.publish(t.cmd, json.dumps({"id": "l", "cmd": "start", "sysid": 1}))
+                assert (await shore.ack("l"))["ok"] is True
+                await shore.wait_for("waypoint reached", lambda r: r.topic == t.events
+                                     and r.json()["kind"] == "waypoint_reached" and r.json()["sysid"] == 1,
+                                     timeout_s=90.0)
+                leader = [s for s in states_of(shore, 1) if s["mode"] == "AUTO"]
+                assert leader and all(s["armed"] for s in leader) and leader[-1]["speed_mps"] > 1.0
+                assert -50.0 < leader[-1]["x_m"] < 800.0 and abs(leader[-1]["y_m"]) < 100.0
+                follower = [s for s in states_of(shore, 2) if s["mode"] == "FOLLOW"]
+                assert follower and all(isinstance(s["slot_error_m"], float) for s in follower[-3:])
+                listener.cancel()
+
+        asyncio.run(main())
+        bridge.send_signal(signal.SIGTERM)
+        assert bridge.wait(timeout=15) == 0, log_of(bridge)
+        up.send_signal(signal.SIGINT)
+        up.communicate(timeout=60)
+        assert up.returncode == 0
+    finally:
+        stop(up)
+        kill_leftovers(str(path))
+
+
 def test_nothing_imports_aiomqtt_without_the_bridge_running():
     code = ("import sys, autopilot.cli, autopilot.bridge, autopilot.cli.bridge; autopilot.cli.build_parser(); "
             "sys.exit('aiomqtt' in sys.modules)")
@@ -690,15 +783,14 @@ def test_jsonl_tail_reads_complete_lines_only_and_survives_a_missing_or_new_file
 def test_state_payload_units_and_frames():
     x_m, y_m = 300.0, -400.0
     lat, lon = ORIGIN.to_latlon_deg(x_m, y_m)
-    v = VesselTelemetry(sysid=2, custom_mode=6, armed=False, time_s=12.3456, lat_deg=lat, lon_deg=lon, speed_mps=2.0)
-    course = course_over_ground_rad(vel_north_mps=-1.0, vel_east_mps=-1.0, heading_rad=0.0)
-    state = state_payload(telemetry=v, course_rad=course, origin=ORIGIN, slot_error_m=3.21)
+    v = VesselTelemetry(sysid=2, custom_mode=6, armed=False, time_s=12.3456, lat_deg=lat, lon_deg=lon,
+                        speed_mps=2.0, course_rad=-0.75 * math.pi)
+    state = state_payload(telemetry=v, origin=ORIGIN, slot_error_m=3.21)
     assert state["x_m"] == pytest.approx(x_m, abs=0.02) and state["y_m"] == pytest.approx(y_m, abs=0.02)
     assert state["course_deg"] == pytest.approx(225.0) and state["mode"] == "FOLLOW" and state["t_s"] == 12.346
-    assert state_payload(telemetry=v, course_rad=None, origin=None, slot_error_m=math.nan)["x_m"] is None
-    assert course_over_ground_rad(vel_north_mps=0.0, vel_east_mps=0.0, heading_rad=-math.pi / 2) == \
-        pytest.approx(1.5 * math.pi)
-    assert course_over_ground_rad(vel_north_mps=0.0, vel_east_mps=0.0, heading_rad=None) is None
+    assert state["slot_error_m"] == 3.21 and state["armed"] is False
+    bare = state_payload(telemetry=VesselTelemetry(sysid=2), origin=None, slot_error_m=math.nan)
+    assert bare["x_m"] is None and bare["slot_error_m"] is None and bare["course_deg"] is None and bare["mode"] == "-"
 
 
 def test_bridge_command_is_the_argv_a_launcher_runs():
