@@ -113,7 +113,8 @@ def plan_picture(
     if "fmm" in routes:
         draw_route(ax_fmm, routes["fmm"], dense=True)
     draw_start_goal(ax_fmm, start_xy_m, waypoints_xy_m)
-    ax_fmm.set_title("(b) FMM: arrival time from the goal, W = 1 on water (figs. 12-13)")
+    last_leg = " (last leg)" if len(np.asarray(waypoints_xy_m).reshape(-1, 2)) > 1 else ""
+    ax_fmm.set_title(f"(b) FMM: arrival time from the goal{last_leg}, W = 1 on water (figs. 12-13)")
 
     im = ax_w.imshow(np.ma.masked_where(chart.land, fms_fields.speed_map), origin="lower",
                      extent=chart.extent_xy_m, cmap=_cmap("viridis"), vmin=0.0, vmax=1.0,
@@ -130,7 +131,7 @@ def plan_picture(
         if method in routes:
             draw_route(ax_fms, routes[method], label=_route_label(method, routes[method]), dense=method == "fms")
     draw_start_goal(ax_fms, start_xy_m, waypoints_xy_m)
-    ax_fms.set_title("(d) FMS: arrival time over W and the FMS route (fig. 15)")
+    ax_fms.set_title(f"(d) FMS: arrival time over W{last_leg} and the FMS route (fig. 15)")
     ax_fms.legend(loc="upper left", fontsize=8, framealpha=0.9)
 
     fig.suptitle(title, fontsize=13)
