@@ -55,6 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import skfmm
+from scipy import ndimage
 
 from autopilot.chart import Chart
 
@@ -587,19 +588,9 @@ def _descend(t_cells: np.ndarray, valid: np.ndarray, start_uv, goal_uv, step: fl
 # Waypoint reduction
 # ------------------------------------------------------------------------------------------------
 def _bilinear_field(field: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear interpolation of a cell-centre field ``[iy, ix]`` at grid points (N x 2); within
-    half a cell of the chart's edge it extrapolates the border quad linearly."""
-    ny, nx = field.shape
-    i = np.floor(uv[:, 0]).astype(np.intp)
-    j = np.floor(uv[:, 1]).astype(np.intp)
-    i = np.minimum(np.maximum(i, 0), nx - 2)
-    j = np.minimum(np.maximum(j, 0), ny - 2)
-    fu = uv[:, 0] - i
-    fv = uv[:, 1] - j
-    k = j * nx + i
-    flat = field.reshape(-1)
-    f00, f10, f01, f11 = flat[k], flat[k + 1], flat[k + nx], flat[k + nx + 1]
-    return (f00 + (f10 - f00) * fu) * (1.0 - fv) + (f01 + (f11 - f01) * fu) * fv
+    """Bilinear interpolation of a cell-centre field ``[iy, ix]`` at grid points (N x 2), the
+    border values held beyond the outermost cell centres."""
+    return ndimage.map_coordinates(field, (uv[:, 1], uv[:, 0]), order=1, mode="nearest", prefilter=False)
 
 
 def _segment_on_water(land: np.ndarray, a_uv: np.ndarray, b_uv: np.ndarray) -> bool:
@@ -614,7 +605,8 @@ def _segment_on_water(land: np.ndarray, a_uv: np.ndarray, b_uv: np.ndarray) -> b
             lo, hi = sorted((a[axis], a[axis] + d[axis]))
             lines = np.arange(math.floor(lo) + 1, math.ceil(hi))
             crossings.append((lines - a[axis]) / d[axis])
-    t = np.unique(np.concatenate(crossings))
+    t = np.sort(np.concatenate(crossings))
+    t = t[np.concatenate(([True], np.diff(t) > 1e-12))]
     mids = a + (0.5 * (t[:-1] + t[1:]))[:, None] * d
     ix, iy = np.floor(mids[:, 0]).astype(np.intp), np.floor(mids[:, 1]).astype(np.intp)
     if ix.min() < 0 or iy.min() < 0 or ix.max() >= nx or iy.max() >= ny or land[iy, ix].any():
@@ -627,6 +619,22 @@ def _segment_on_water(land: np.ndarray, a_uv: np.ndarray, b_uv: np.ndarray) -> b
         if block.any():
             return False
     return True
+
+
+def _clear_by_bound(dist_m: np.ndarray, samples_uv: np.ndarray, cell_m: float) -> bool:
+    """True if samples at most ``CLEARANCE_SAMPLE_CELLS`` apart prove their segment clear of land:
+    a sample's clearance is at least the EDT of its cell less sqrt(2) cells, and clearance is
+    1-Lipschitz, so a lower bound above half the spacing everywhere leaves no gap."""
+    ny, nx = dist_m.shape
+    ix = np.clip(np.floor(samples_uv[:, 0] + 0.5).astype(np.intp), 0, nx - 1)
+    iy = np.clip(np.floor(samples_uv[:, 1] + 0.5).astype(np.intp), 0, ny - 1)
+    return float(dist_m[iy, ix].min()) - _SQRT2 * cell_m > 0.5 * CLEARANCE_SAMPLE_CELLS * cell_m
+
+
+def _chord_samples(a: np.ndarray, chord: np.ndarray, length: float, spacing: float) -> np.ndarray:
+    """Points from ``a`` to ``a + chord`` (grid units), both ends included, at most ``spacing`` apart."""
+    n = max(2, math.ceil(length / spacing) + 1)
+    return a + (np.arange(n) / (n - 1))[:, None] * chord
 
 
 def _reduce(chart: Chart, dense_uv: np.ndarray) -> np.ndarray:
@@ -656,10 +664,10 @@ def _reduce(chart: Chart, dense_uv: np.ndarray) -> np.ndarray:
         length = math.hypot(chord[0], chord[1])
         threshold = clear_m[i:j + 1].min() - tol_m
         accepted = False
-        coarse = np.linspace(0.0, 1.0, max(2, math.ceil(length / 2.0) + 1))[:, None] * chord + a
-        if _bilinear_field(dist_m, coarse).min() >= threshold:
-            fine = np.linspace(0.0, 1.0, max(2, math.ceil(length / CLEARANCE_SAMPLE_CELLS) + 1))[:, None] * chord + a
-            accepted = _bilinear_field(dist_m, fine).min() >= threshold and _segment_on_water(chart.land, a, b)
+        if _bilinear_field(dist_m, _chord_samples(a, chord, length, 2.0)).min() >= threshold:
+            fine = _chord_samples(a, chord, length, CLEARANCE_SAMPLE_CELLS)
+            accepted = _bilinear_field(dist_m, fine).min() >= threshold and (
+                _clear_by_bound(dist_m, fine, chart.cell_m) or _segment_on_water(chart.land, a, b))
         if accepted:
             continue
         inner = dense_uv[i + 1:j] - a
