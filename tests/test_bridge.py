@@ -396,7 +396,7 @@ def test_broker_restart_mid_run_messages_resume_and_drops_are_reported(broker, s
                                                                         write_scenario):
     scenario_path = write_scenario(SCENARIO)
     bridge = start_bridge("--mqtt", broker.url, str(scenario_path), "--port-base", str(fleet_ports.port_base),
-                          "--state-queue-max", "4")
+                          "--state-queue-max", "4", "--reconnect-max-s", "2")
 
     async def body(fleet: dict[int, StandIn], shore: Shore) -> None:
         t = shore.topics
@@ -658,6 +658,7 @@ def test_nothing_imports_aiomqtt_without_the_bridge_running():
     (["--mqtt", "mqtt://127.0.0.1:1883", "--connect", "tcp:1:2"], "--connect"),
     (["--mqtt", "mqtt://127.0.0.1:1883", "--fleet", "a/b"], "fleet name"),
     (["--mqtt", "mqtt://127.0.0.1:1883", "--state-queue-max", "0"], "state_queue_max"),
+    (["--mqtt", "mqtt://127.0.0.1:1883", "--reconnect-max-s", "0.1"], "reconnect_max_s"),
     (["--mqtt", "mqtt://127.0.0.1:1883", "missing.toml"], "file not found"),
 ])
 def test_bad_input_is_one_line_and_exit_2(argv, words, capsys, tmp_path, monkeypatch):

@@ -25,6 +25,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="the simulator's sim-events.jsonl, tailed for collisions")
     p.add_argument("--state-queue-max", type=int, default=None, metavar="N",
                    help="state messages kept while the broker is away (oldest dropped first; default 600)")
+    p.add_argument("--reconnect-max-s", type=float, default=None, metavar="S",
+                   help="cap of the reconnection backoff after the broker goes away (default 10)")
     p.set_defaults(handler=main)
 
 
@@ -60,7 +62,8 @@ def main(args: argparse.Namespace) -> int:
     fleet = args.fleet or (scenario.name if scenario is not None else "fleet")
     try:
         check_fleet_name(fleet)
-        params = BridgeParams() if args.state_queue_max is None else BridgeParams(state_queue_max=args.state_queue_max)
+        overrides = {"state_queue_max": args.state_queue_max, "reconnect_max_s": args.reconnect_max_s}
+        params = BridgeParams(**{k: v for k, v in overrides.items() if v is not None})
     except ValueError as exc:
         raise BadInput(str(exc)) from None
     setup = BridgeSetup(mqtt_host=host, mqtt_port=port, fleet=fleet, scenario=scenario,
