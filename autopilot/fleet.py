@@ -311,6 +311,8 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
     out_dir.mkdir(parents=True, exist_ok=True)
     timeout_s = options.timeout_s if options.timeout_s is not None else (
         scenario.mission.time_limit_s + WALL_TIMEOUT_MARGIN_S)
+    for v in scenario.vessels:  # a tlog is appended to: start afresh in a reused folder
+        (out_dir / f"vessel-{v.sysid}.tlog").unlink(missing_ok=True)
     recorder = EventRecorder(out_dir / GCS_EVENTS_FILE, then=view.event if view is not None else None)
     wall_start = time.monotonic()
     vessel_addrs = {v.sysid: (ports.host, ports.vessel_gcs(v.sysid)) for v in scenario.vessels}

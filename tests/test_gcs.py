@@ -167,7 +167,7 @@ def test_a_lost_item_is_sent_again_after_the_timeout(mission):
 
 
 def test_requests_in_any_order_and_legacy_requests_are_answered(mission):
-    order = [3, 0, 0, 4, 1, 2]
+    order = [3, 0, 0, 4, 1, 2] + list(range(5, len(mission)))
     async def go(gcs, fake):
         await gcs.upload_mission(1, mission)
         return fake
@@ -330,7 +330,7 @@ def test_cli_upload_accepted_is_exit_0(missions_dir, fleet_ports):
         _gcs_cli("upload", str(missions_dir / "island-crossing.waypoints"), "--connect", f"udpin:127.0.0.1:{port}"),
         port=port)
     assert (status, err) == (0, "") and "accepted" in out
-    assert len(fake.stored) == 5
+    assert len(fake.stored) == len(read_mission_file(missions_dir / "island-crossing.waypoints"))
 
 
 def test_cli_upload_refused_is_exit_1(missions_dir, fleet_ports):
