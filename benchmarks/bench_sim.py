@@ -81,19 +81,24 @@ def lockstep_run(n_vessels: int, duration_s: float, work: Path) -> dict:
     return json.loads((out / "sim-summary.json").read_text())
 
 
-def per_call_s(fn, *, repeat: int) -> float:
+def per_call_s(fn, *, repeat: int, rounds: int = 5) -> float:
+    """Seconds per call: the best of ``rounds`` rounds (timeit's rule: the least disturbed by
+    the other processes on the machine)."""
     fn()
-    t0 = time.perf_counter()
-    for _ in range(repeat):
-        fn()
-    return (time.perf_counter() - t0) / repeat
+    best = math.inf
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(repeat):
+            fn()
+        best = min(best, (time.perf_counter() - t0) / repeat)
+    return best
 
 
 def in_process_costs(n_vessels: int, work: Path) -> dict[str, float]:
     """Seconds per step of each part of the simulator's own work, for the whole fleet."""
     sc = load_scenario(work / f"bench-{n_vessels}.toml")
     world = World(sc)
-    repeat = max(50, 4000 // n_vessels)
+    repeat = max(20, 1000 // n_vessels)
     model = per_call_s(lambda: step_vessel(world.state, rudder_cmd=world.rudder_cmd, throttle_cmd=world.throttle_cmd,
                                            current_xy_mps=world.current_xy_mps, params=world.params,
                                            dt_s=world.step_s), repeat=repeat)
@@ -101,15 +106,16 @@ def in_process_costs(n_vessels: int, work: Path) -> dict[str, float]:
     checks = per_call_s(world._check, repeat=repeat)
     navs = per_call_s(world.nav_states, repeat=repeat)
     # a coast 100 m east of every vessel: the land ray-march runs for all of them
-    x_max = float(world.xy_m[:, 0].max())
-    chart = Chart.open_water(min_xy_m=(-2000.0, -2000.0), max_xy_m=(x_max + 2000.0, 10_000.0), cell_m=25.0,
+    coast_x_m = 2000.0
+    chart = Chart.open_water(min_xy_m=(-2000.0, -2000.0), max_xy_m=(coast_x_m + 1000.0, 10_000.0), cell_m=25.0,
                              geo=sc.world.origin)
     land = chart.land.copy()
-    land[:, int((x_max + 2100.0) / 25.0):] = True
+    land[:, int((coast_x_m + 2000.0) / 25.0):] = True  # land from x = coast_x_m east
     coast = World(dataclasses.replace(sc, chart=Chart(land=land, cell_m=25.0, origin_xy_m=chart.origin_xy_m,
                                                       geo=sc.world.origin)))
-    coast.state = dataclasses.replace(coast.state, x_m=np.full(n_vessels, x_max + 2000.0))
+    coast.state = dataclasses.replace(coast.state, x_m=np.full(n_vessels, coast_x_m - 100.0))
     coast._check()
+    assert not coast._fix.blocked.any() and np.isfinite(coast.scan_ranges_m()[:, 18]).all()
     sensor_coast = per_call_s(coast.scan_ranges_m, repeat=max(20, repeat // 4))
 
     mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
@@ -124,8 +130,8 @@ def in_process_costs(n_vessels: int, work: Path) -> dict[str, float]:
 
     reply = encode_actuators(mav, time_usec=100_000, rudder=0.1, throttle=0.6, armed=True).pack(mav)
     parser = mavlink.MAVLink(None)
-    encode = per_call_s(encode_one, repeat=2000) * n_vessels
-    decode = per_call_s(lambda: decode_actuators(parser.parse_buffer(reply)[0]), repeat=2000) * n_vessels
+    encode = per_call_s(encode_one, repeat=500) * n_vessels
+    decode = per_call_s(lambda: decode_actuators(parser.parse_buffer(reply)[0]), repeat=500) * n_vessels
     return {"model": model, "sensor": sensor, "sensor_coast": sensor_coast, "checks": checks, "navs": navs,
             "encode": encode, "decode": decode}
 

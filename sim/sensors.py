@@ -136,8 +136,8 @@ class ChartFix:
 class LandScanner:
     """Land (and the chart's edge) seen by the range sensor, for one chart and range.
 
-    Precomputes the 144 ray directions and the sample distances along them; immutable after
-    construction."""
+    Precomputes the 144 ray directions, the sample offsets along them and the grid padded with
+    blocked cells; immutable after construction."""
 
     RAYS_PER_SECTOR_CENTRE_AND_EDGE = 2  # rays at 0 and 2.5 deg past each sector centre
 
@@ -150,9 +150,17 @@ class LandScanner:
         self._dir_y = np.cos(bearings)  # north component
         step_m = sample_step_cells * chart.cell_m
         self._samples_m = np.arange(1, int(math.ceil(self.range_m / step_m)) + 1) * step_m
+        # sample offsets from the observer in cells, (rays, samples)
+        self._off_x_cells = self._dir_x[:, None] * self._samples_m[None, :] / chart.cell_m
+        self._off_y_cells = self._dir_y[:, None] * self._samples_m[None, :] / chart.cell_m
+        # the grid padded with blocked cells, wider than the range: a sample from an observer on
+        # the chart always indexes it without clipping, and off the chart reads as land
+        self._pad_cells = int(math.ceil(self.range_m / chart.cell_m)) + 2
+        self._blocked_padded = np.pad(chart.land, self._pad_cells, constant_values=True)
         # a point with more than this centre-to-centre distance to land sees no land in range
         self._far_m = self.range_m + math.sqrt(2.0) * chart.cell_m
-        for a in (self._dir_x, self._dir_y, self._samples_m):
+        for a in (self._dir_x, self._dir_y, self._samples_m, self._off_x_cells, self._off_y_cells,
+                  self._blocked_padded):
             _read_only(a)
 
     def cells_of(self, x_m: np.ndarray, y_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -192,23 +200,31 @@ class LandScanner:
         todo = np.nonzero(may_see & ~fix.blocked)[0]
         if len(todo) == 0:
             return out
-        ox = obs[todo, 0][:, None, None]
-        oy = obs[todo, 1][:, None, None]
-        s = self._samples_m[None, None, :]
-        px = ox + s * self._dir_x[None, :, None]  # (n, rays, samples)
-        py = oy + s * self._dir_y[None, :, None]
-        iy, ix, on_chart = self.cells_of(px, py)
-        hit = ~on_chart | self.chart.land[iy, ix]
+        x0, y0 = self.chart.origin_xy_m
+        pad, cell_m = self._pad_cells, self.chart.cell_m
+        # observer positions in padded-grid cell units, then every sample's cell: (n, rays, samples)
+        fx = ((obs[todo, 0] - x0) / cell_m + pad)[:, None, None]
+        fy = ((obs[todo, 1] - y0) / cell_m + pad)[:, None, None]
+        # padded coordinates are positive, so truncation is floor; one flat gather (5x faster
+        # than 2-D fancy indexing and np.floor on these sizes)
+        width = self._blocked_padded.shape[1]
+        flat_index = (fy + self._off_y_cells[None]).astype(np.int32)
+        flat_index *= width
+        flat_index += (fx + self._off_x_cells[None]).astype(np.int32)
+        hit = self._blocked_padded.reshape(-1).take(flat_index)
         first = np.argmax(hit, axis=2)  # first land sample of each ray (0 if none)
         any_hit = np.take_along_axis(hit, first[..., None], axis=2)[..., 0]
         ray_m = np.full(first.shape, np.inf)
         n_i, ray_i = np.nonzero(any_hit)
         if len(n_i):
             k = first[n_i, ray_i]
+            ny, nx = self.chart.shape
+            padded_iy, padded_ix = np.divmod(flat_index[n_i, ray_i, k], width)
+            cell_ix, cell_iy = padded_ix - pad, padded_iy - pad
             ray_m[n_i, ray_i] = self._entry_m(
                 ox=obs[todo[n_i], 0], oy=obs[todo[n_i], 1],
-                dx=self._dir_x[ray_i], dy=self._dir_y[ray_i],
-                cell_iy=iy[n_i, ray_i, k], cell_ix=ix[n_i, ray_i, k], on_chart=on_chart[n_i, ray_i, k],
+                dx=self._dir_x[ray_i], dy=self._dir_y[ray_i], cell_iy=cell_iy, cell_ix=cell_ix,
+                on_chart=(cell_ix >= 0) & (cell_ix < nx) & (cell_iy >= 0) & (cell_iy < ny),
                 lo_m=np.where(k > 0, self._samples_m[np.maximum(k - 1, 0)], 0.0), hi_m=self._samples_m[k],
             )
         ray_m[ray_m > self.range_m] = np.inf
