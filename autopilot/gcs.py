@@ -143,6 +143,7 @@ class VesselTelemetry:
     armed: bool = False
     system_status: int | None = None
     time_s: float | None = None
+    position_monotonic_s: float = -math.inf  # when the last GLOBAL_POSITION_INT came, this process's clock
     lat_deg: float | None = None
     lon_deg: float | None = None
     course_rad: float | None = None
@@ -162,6 +163,10 @@ class VesselTelemetry:
     def age_s(self, now_monotonic_s: float) -> float:
         """Seconds since the last heartbeat."""
         return now_monotonic_s - self.heartbeat_monotonic_s
+
+    def position_fresh(self, now_monotonic_s: float, *, max_age_s: float) -> bool:
+        """True if a position has come within ``max_age_s`` (wall seconds)."""
+        return self.lat_deg is not None and now_monotonic_s - self.position_monotonic_s <= max_age_s
 
 
 class GroundStation:
@@ -314,6 +319,7 @@ class GroundStation:
         elif mtype == "GLOBAL_POSITION_INT":
             v.time_s = msg.time_boot_ms * 1e-3
             v.lat_deg, v.lon_deg = msg.lat * 1e-7, msg.lon * 1e-7
+            v.position_monotonic_s = time.monotonic()
             vn_mps, ve_mps = msg.vx * 0.01, msg.vy * 0.01
             v.speed_mps = math.hypot(vn_mps, ve_mps)
             if v.speed_mps > COURSE_MIN_SPEED_MPS:  # course over ground, as the slots are defined

@@ -383,3 +383,46 @@ def test_cli_no_vessel_is_exit_1(fleet_ports, missions_dir):
                                    f"udpin:127.0.0.1:{fleet_ports.gcs_output}", "--wait-s", "0.5"),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1 and "no heartbeat from vessel(s) 1" in proc.stderr
+
+
+def test_the_view_shows_progress_slot_errors_modes_and_avoidance():
+    import time
+    from types import SimpleNamespace
+
+    from autopilot.cli.gcs import ViewGeometry, format_snapshot, progress_bar, snapshot
+    from autopilot.gcs import StatusEvent, VesselTelemetry
+    from autopilot.geo import GeoOrigin
+    from autopilot.missionfile import MissionItem
+
+    geo = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
+    now = time.monotonic()
+
+    def vessel(sysid, xy, mode, **kw):
+        lat, lon = geo.to_latlon_deg(*xy)
+        return VesselTelemetry(sysid=sysid, custom_mode=mode, armed=True, lat_deg=lat, lon_deg=lon,
+                               position_monotonic_s=now, heartbeat_monotonic_s=now, time_s=61.0, **kw)
+
+    home, goal = geo.to_latlon_deg(0.0, 0.0), geo.to_latlon_deg(1000.0, 0.0)
+    mission = (MissionItem(seq=0, frame=0, command=16, lat_deg=home[0], lon_deg=home[1]),
+               MissionItem(seq=1, frame=3, command=16, lat_deg=goal[0], lon_deg=goal[1]))
+    geometry = ViewGeometry.of(leader=1, mission=mission)
+    geometry = ViewGeometry(leader=1, geo=geometry.geo, route_xy_m=geometry.route_xy_m, route_seqs=(0, 1),
+                            slots_fwd_stbd_m={2: (-100.0, 50.0), 3: (-100.0, -50.0)}, tolerance_m=20.0)
+    avoiding = [StatusEvent(sysid=3, time_s=50.0, wall_s=0.0, severity=6, text="AVOID enter")]
+    gcs = SimpleNamespace(params=GcsParams(), vessels={
+        1: vessel(1, (500.0, 0.0), 10, course_rad=math.pi / 2, mission_seq=1),
+        2: vessel(2, (400.0, -45.0), 6),  # 5 m from its slot (400, -50)
+        3: vessel(3, (380.0, 80.0), 6, events=avoiding),
+    })
+    snap = snapshot(gcs, geometry)
+    assert (snap.along_m, snap.route_m, snap.waypoint, snap.time_s) == (pytest.approx(500.0, abs=0.01),
+                                                                       pytest.approx(1000.0, abs=0.01), "1/1", 61.0)
+    rows = {r.sysid: r for r in snap.followers}
+    assert rows[2].slot_error_m == pytest.approx(5.0, abs=0.01) and not rows[2].avoiding
+    assert rows[3].avoiding and rows[3].mode == "FOLLOW"
+    text = format_snapshot(snap, tolerance_m=20.0, one_line=False)
+    assert "leader 1 AUTO" in text and progress_bar(0.5) in text and " 50%" in text
+    assert "vessel 2: FOLLOW    5 m in slot" in text and "AVOID" in text.splitlines()[2]
+    gcs.vessels[2].position_monotonic_s = now - 60.0  # stale: no number shown
+    assert {r.sysid: r for r in snapshot(gcs, geometry).followers}[2].slot_error_m is None
+    assert progress_bar(None, width=4) == "[????]" and progress_bar(2.0, width=4) == "[####]"

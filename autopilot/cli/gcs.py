@@ -288,9 +288,15 @@ def snapshot(gcs, geometry: ViewGeometry) -> FleetSnapshot:
     from autopilot.report import avoiding_now
 
     lead = gcs.vessels.get(geometry.leader)
+    now = time.monotonic()
+    max_age_s = gcs.params.vessel_lost_s
+
+    def fresh(v) -> bool:  # a stale position shows as unknown, never as a number
+        return v is not None and v.position_fresh(now, max_age_s=max_age_s)
+
     along = total = None
     lead_xy = None
-    if lead is not None and lead.lat_deg is not None and geometry.geo is not None:
+    if fresh(lead) and geometry.geo is not None:
         lead_xy = geometry.geo.to_local_m(lead.lat_deg, lead.lon_deg)
         if len(geometry.route_xy_m) >= 2:
             target = (geometry.route_seqs.index(lead.mission_seq)
@@ -306,7 +312,7 @@ def snapshot(gcs, geometry: ViewGeometry) -> FleetSnapshot:
             continue
         v = gcs.vessels[sysid]
         error = v.reported_slot_error_m
-        if (error is None and lead_xy is not None and lead.course_rad is not None and v.lat_deg is not None
+        if (error is None and lead_xy is not None and lead.course_rad is not None and fresh(v)
                 and sysid in geometry.slots_fwd_stbd_m):
             error = slot_error_m(leader_xy_m=lead_xy, leader_course_rad=lead.course_rad,
                                  follower_xy_m=geometry.geo.to_local_m(v.lat_deg, v.lon_deg),
