@@ -21,8 +21,9 @@ Each step k, at t_k = k * step_s:
    its last controls and is counted late (a stderr line and a ``late`` event); after
    ``dead_after_misses`` misses in a row it is no longer waited for (``dead``), so one dead
    process never freezes the fleet. A dead vessel still gets every frame, and is live again
-   (``rejoin``) as soon as it answers one or speaks from a new address (a restarted process);
-   a process that only sends heartbeats is not waited for again. With no live vessel at all,
+   (``rejoin``) as soon as it answers the frame of the moment or speaks from a new address (a
+   restarted process); a process that only sends heartbeats, or whose answers always come a
+   step late, is not waited for again. With no live vessel at all,
    steps go no faster than real time, so a stopped fleet does not race ahead;
 3. integrate the world to t_{k+1} and detect collisions.
 
@@ -385,7 +386,6 @@ class LockstepSimulator:
                 link.heartbeat_seen = True
                 self._heard_new.set()
         elif mtype == "HIL_ACTUATOR_CONTROLS":
-            self._rejoin(link, t_s)
             if msg.time_usec != self._awaited_usec:
                 if msg.time_usec < self._awaited_usec:  # an earlier step's: late, or a repeat
                     link.stale_controls += 1
@@ -395,6 +395,7 @@ class LockstepSimulator:
             if link.sysid in self._answered_now:
                 return  # a repeat answer to a frame we repeated (the hold's t = 0): the first counts
             self._answered_now.add(link.sysid)
+            self._rejoin(link, t_s)  # a dead vessel answering the frame of the moment is live again
             rudder, throttle = decode_actuators(msg)
             self.world.set_controls(link.sysid, rudder=rudder, throttle=throttle)
             link.consecutive_misses = 0

@@ -270,3 +270,39 @@ def test_send_together_puts_messages_in_one_datagram_in_order():
 
     got, datagrams = asyncio.run(exchange())
     assert got == ["HEARTBEAT", "SYSTEM_TIME"] and datagrams == 1
+
+
+def test_an_autopilot_always_a_step_late_is_given_up_and_not_waited_for_again(fleet_ports, tmp_path, write_scenario):
+    """In-process (the policy, quickly): replies that always come after the step's timeout are
+    stale; after three misses the vessel is dead, and its stale answers do not make it live."""
+    from autopilot.scenario import load_scenario
+    from sim.lockstep import LockstepParams, LockstepSimulator
+    from sim.world import World
+
+    world = World(load_scenario(write_scenario(THREE_VESSELS)))
+    params = LockstepParams(port_base=fleet_ports.port_base, duration_s=5.0, reply_timeout_s=0.1, start_timeout_s=5.0)
+    sim = LockstepSimulator(world, params=params, out_dir=tmp_path / "out", log=(tmp_path / "log").open("w"))
+    sim_addr = (fleet_ports.host, fleet_ports.sim_hil)
+
+    async def run():
+        stop = asyncio.Event()
+        task = asyncio.create_task(sim.run(stop))
+        law = FixedControls()
+        standins = [await StandinAutopilot(sysid=1, sim_addr=sim_addr, law=law).open(),
+                    await StandinAutopilot(sysid=2, sim_addr=sim_addr, law=law).open(),
+                    await StandinAutopilot(sysid=3, sim_addr=sim_addr, law=law, reply_delay_s=0.3).open()]
+        try:
+            async with asyncio.timeout(60):
+                return await task, standins
+        finally:
+            for s in standins:
+                await s.close()
+
+    summary, standins = asyncio.run(run())
+    sim._log_file.close()
+    assert summary["steps"] == 50 and summary["stopped_by"] == "duration"
+    assert summary["counters"]["late_replies"] == {"1": 0, "2": 0, "3": 3}
+    assert summary["counters"]["stale_controls"]["3"] >= 1
+    assert sim.links[3].dead and not sim.links[1].dead
+    assert consecutive(standins[0].frames_usec) and len(set(standins[2].frames_usec)) == 50  # still fed every step
+    assert [e["kind"] for e in read_events(tmp_path / "out") if e.get("sysid") == 3] == ["late", "late", "late", "dead"]
