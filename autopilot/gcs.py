@@ -260,8 +260,10 @@ class GroundStation:
         :class:`VesselNotFound` naming the missing ones."""
         try:
             async with asyncio.timeout(timeout_s):
-                while not set(sysids) <= set(self.alive()):
-                    self._seen.clear()
+                while True:
+                    self._seen.clear()  # before the check: a heartbeat in between is not lost
+                    if set(sysids) <= set(self.alive()):
+                        break
                     await self._seen.wait()
         except TimeoutError:
             missing = sorted(set(sysids) - set(self.alive()))
@@ -273,8 +275,10 @@ class GroundStation:
         rest; returns the sysids seen. Raises :class:`VesselNotFound` if none in ``timeout_s``."""
         try:
             async with asyncio.timeout(timeout_s):
-                while not self.alive():
+                while True:
                     self._seen.clear()
+                    if self.alive():
+                        break
                     await self._seen.wait()
         except TimeoutError:
             raise VesselNotFound(f"no vessel heartbeat within {timeout_s:g} s") from None

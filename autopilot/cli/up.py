@@ -30,10 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     scenario = check_fleet_arguments(args)
     out = default_out_dir(scenario.name, suffix="-up")
-    try:
-        status, _ = asyncio.run(run_until_signal(lambda: _up(args, scenario, out)))
-    except asyncio.CancelledError:  # pragma: no cover - run_until_signal turns signals into a return
-        status = EXIT_OK
+    status, _ = asyncio.run(run_until_signal(lambda: _up(args, scenario, out)))
     return status
 
 
