@@ -1,5 +1,7 @@
-"""``fleetpilot run SCENARIO``: start the simulator and one autopilot per vessel, fly the
-scenario's mission from the ground station over MAVLink, stop everything, write the outputs.
+"""``fleetpilot run SCENARIO``: fly a scenario with the simulated fleet and write its outputs.
+
+Starts the simulator and one autopilot per vessel, flies the scenario's mission from the ground
+station over MAVLink (autopilot.fleet), stops everything, writes the outputs (autopilot.report).
 
     fleetpilot run SCENARIO [--out DIR] [--speedup X|max] [--timeout-s S] [--no-plots] [--port-base N]
 

@@ -1,6 +1,7 @@
-"""``fleetpilot up SCENARIO``: start the simulated fleet and keep it running (real time by
-default) until SIGINT/SIGTERM, for a ground station to fly: QGroundControl, MAVProxy, MAVSDK or
-``fleetpilot gcs``. Prints every vessel's MAVLink endpoint; starts no mission.
+"""``fleetpilot up SCENARIO``: start the simulated fleet for a ground station; no mission.
+
+Keeps the fleet running (real time by default) until SIGINT/SIGTERM, for QGroundControl,
+MAVProxy, MAVSDK or ``fleetpilot gcs`` to fly. Prints every vessel's MAVLink endpoint.
 
     fleetpilot up SCENARIO [--speedup X|max] [--port-base N]
 
