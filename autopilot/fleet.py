@@ -71,6 +71,7 @@ class _Child:
     name: str
     popen: subprocess.Popen
     log: TextIO
+    critical: bool = True  # the fleet cannot go on without it (the MQTT bridge is not)
 
 
 @dataclass(kw_only=True)
@@ -83,10 +84,11 @@ class FleetProcesses:
     ports: FleetPorts
     out_dir: Path
     speedup: str = "max"
+    mqtt_url: str | None = None  # also start the MQTT bridge (autopilot.bridge), not critical
     children: list[_Child] = field(default_factory=list)
 
     def commands(self) -> list[tuple[str, list[str]]]:
-        """(name, argv) of every process, the simulator first."""
+        """(name, argv) of every process, the simulator first, the MQTT bridge (if any) last."""
         base = [sys.executable, "-m", "autopilot"]
         scenario = str(self.scenario_path)
         port_base = str(self.ports.port_base)
@@ -96,6 +98,12 @@ class FleetProcesses:
             cmds.append((f"vessel-{v.sysid}", base + [
                 "vessel", scenario, "--sysid", str(v.sysid), "--port-base", port_base,
                 "--state-dir", str(self.out_dir / "state" / f"vessel-{v.sysid}")]))
+        if self.mqtt_url is not None:
+            from autopilot.bridge import bridge_command
+
+            cmds.append(("bridge", bridge_command(
+                mqtt_url=self.mqtt_url, scenario_path=self.scenario_path, port_base=self.ports.port_base,
+                sim_events_path=self.out_dir / "sim-events.jsonl")))
         return cmds
 
     def start(self) -> None:
@@ -110,15 +118,17 @@ class FleetProcesses:
             except BaseException:
                 log.close()
                 raise
-            self.children.append(_Child(name=name, popen=popen, log=log))
+            self.children.append(_Child(name=name, popen=popen, log=log, critical=name != "bridge"))
 
     @property
     def pids(self) -> list[int]:
         return [c.popen.pid for c in self.children]
 
     def exited(self) -> list[tuple[str, int]]:
-        """(name, exit status) of every process that has ended."""
-        return [(c.name, c.popen.returncode) for c in self.children if c.popen.poll() is not None]
+        """(name, exit status) of every critical process that has ended (a dead MQTT bridge
+        does not end the run: the shore loses its feed, the boats go on; bridge.log says why)."""
+        return [(c.name, c.popen.returncode) for c in self.children
+                if c.critical and c.popen.poll() is not None]
 
     def log_tail(self, name: str, *, lines: int = 3) -> str:
         """The last lines of a process's log, joined on one line."""
@@ -261,6 +271,7 @@ class RunOptions:
     speedup: str = "max"
     timeout_s: float | None = None  # None: the scenario's time limit + WALL_TIMEOUT_MARGIN_S
     plots: bool = True
+    mqtt_url: str | None = None  # publish the fleet to this MQTT broker (autopilot.bridge)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -327,7 +338,7 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
         view.set_geometry(ViewGeometry.of(leader=scenario.leader.sysid, mission=scenario_mission(scenario),
                                           scenario=scenario))
     processes = FleetProcesses(scenario_path=options.scenario_path, scenario=scenario, ports=ports,
-                               out_dir=out_dir, speedup=options.speedup)
+                               out_dir=out_dir, speedup=options.speedup, mqtt_url=options.mqtt_url)
     interrupted = False
     try:
         async with asyncio.TaskGroup() as tg:

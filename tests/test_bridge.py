@@ -581,7 +581,7 @@ def test_without_a_broker_the_bridge_still_heartbeats_the_vessels_and_stops_clea
 
 
 @pytest.mark.e2e
-def test_with_real_vessels_of_fleetpilot_up(broker, start_bridge, fleet_ports, write_scenario, tmp_path):
+def test_with_real_vessels_of_fleetpilot_up(broker, fleet_ports, write_scenario, tmp_path):
     """The mission with the real processes: ``fleetpilot up``, the bridge on the scenario, a
     mission uploaded and the fleet armed by ``fleetpilot gcs``, then started from shore over
     MQTT; state, status and events (mission accepted, waypoint reached) come back."""
@@ -593,14 +593,14 @@ def test_with_real_vessels_of_fleetpilot_up(broker, start_bridge, fleet_ports, w
     mission = tmp_path / "pair.waypoints"
     write_mission_file(mission, scenario_mission(load_scenario(path)))
     connect = ["--connect", f"udpin:127.0.0.1:{fleet_ports.gcs_output}", "--wait-s", "20"]
-    up = subprocess.Popen(fleetpilot("up", path, "--speedup", "20", "--port-base", fleet_ports.port_base),
+    # the launcher starts the bridge itself (``fleetpilot up --mqtt URL``)
+    up = subprocess.Popen(fleetpilot("up", path, "--speedup", "20", "--port-base", fleet_ports.port_base,
+                                     "--mqtt", broker.url),
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
     seen: list[str] = []
     try:
         wait_for_line(up, "Ctrl-C stops the fleet", timeout_s=120, seen=seen)
-        out_dir = next(line.split(": ", 1)[1].strip() for line in seen if "logs and simulator outputs" in line)
-        bridge = start_bridge("--mqtt", broker.url, str(path), "--port-base", str(fleet_ports.port_base),
-                              "--sim-events", str(tmp_path / out_dir / "sim-events.jsonl"))
+        assert any(f"MQTT: the bridge publishes fleetpilot/pair/... to {broker.url}" in line for line in seen)
 
         async def main() -> None:
             shore = Shore(broker, fleet="pair")
@@ -636,8 +636,6 @@ def test_with_real_vessels_of_fleetpilot_up(broker, start_bridge, fleet_ports, w
                 listener.cancel()
 
         asyncio.run(main())
-        bridge.send_signal(signal.SIGTERM)
-        assert bridge.wait(timeout=15) == 0, log_of(bridge)
         up.send_signal(signal.SIGINT)
         up.communicate(timeout=60)
         assert up.returncode == 0

@@ -145,11 +145,12 @@ def kill_leftovers(marker: str) -> None:
 # Bad input: one line, exit 2, nothing started
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("command", ["run", "up"])
-@pytest.mark.parametrize("problem, text, extra", ids=["unknown-key", "out-of-range", "speedup", "port-base"], argvalues=[
+@pytest.mark.parametrize("problem, text, extra", ids=["unknown-key", "out-of-range", "speedup", "port-base", "mqtt"], argvalues=[
     ("unknown key", LEADER_ONLY.replace('name = "solo"', 'name = "solo"\nspeed = 3'), []),
     ("vessels[0].course_deg: must be <= 360", LEADER_ONLY.replace("course_deg = 0.0", "course_deg = 999.0"), []),
     ("--speedup", LEADER_ONLY, ["--speedup", "fast"]),
     ("--port-base", LEADER_ONLY, ["--port-base", "99999"]),
+    ("--mqtt", LEADER_ONLY, ["--mqtt", "http://127.0.0.1:1883"]),
 ])
 def test_bad_input_is_one_line_exit_2_and_starts_nothing(write_scenario, tmp_path, command, problem, text, extra):
     path = write_scenario(text)

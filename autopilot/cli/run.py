@@ -4,6 +4,7 @@ Starts the simulator and one autopilot per vessel, flies the scenario's mission 
 station over MAVLink (autopilot.fleet), stops everything, writes the outputs (autopilot.report).
 
     fleetpilot run SCENARIO [--out DIR] [--speedup X|max] [--timeout-s S] [--no-plots] [--port-base N]
+                   [--mqtt URL]
 
 Exit status: 0 the mission completed with no collision; 1 it failed, timed out, had a collision
 or was interrupted; 2 bad input (one line, nothing started).
@@ -43,6 +44,8 @@ def add_fleet_arguments(p: argparse.ArgumentParser, *, speedup_default: str) -> 
     p.add_argument("--speedup", default=speedup_default, metavar="X",
                    help=f"simulation speed: X times real time, or 'max' (lockstep, default {speedup_default})")
     p.add_argument("--port-base", type=int, default=0, metavar="N", help="shift every port of the fleet by N")
+    p.add_argument("--mqtt", default=None, metavar="URL",
+                   help="also publish the fleet to an MQTT broker, e.g. mqtt://127.0.0.1:1883 (fleetpilot bridge)")
 
 
 def check_fleet_arguments(args: argparse.Namespace):
@@ -60,6 +63,13 @@ def check_fleet_arguments(args: argparse.Namespace):
         raise BadInput(str(exc)) from None
     if not 0 <= args.port_base <= PORT_BASE_MAX:
         raise BadInput(f"--port-base {args.port_base}: must be in 0..{PORT_BASE_MAX}")
+    if args.mqtt is not None:
+        from autopilot.bridge import bridge_command
+
+        try:
+            bridge_command(mqtt_url=args.mqtt)
+        except ValueError as exc:
+            raise BadInput(f"--mqtt: {exc}") from None
     return scenario
 
 
@@ -102,7 +112,8 @@ def main(args: argparse.Namespace) -> int:
     out = args.out or default_out_dir(scenario.name)
     check_out_dir(out)
     options = RunOptions(scenario_path=args.scenario, scenario=scenario, out_dir=out, port_base=args.port_base,
-                         speedup=args.speedup, timeout_s=args.timeout_s, plots=not args.no_plots)
+                         speedup=args.speedup, timeout_s=args.timeout_s, plots=not args.no_plots,
+                         mqtt_url=args.mqtt)
     view = FleetView(stream=sys.stdout, live=sys.stdout.isatty(), period_s=5.0)
     print(f"fleetpilot run: {scenario.name}: {len(scenario.vessels)} vessel(s), speedup {args.speedup}, "
           f"outputs in {out}", flush=True)

@@ -3,7 +3,7 @@
 Keeps the fleet running (real time by default) until SIGINT/SIGTERM, for QGroundControl,
 MAVProxy, MAVSDK or ``fleetpilot gcs`` to fly. Prints every vessel's MAVLink endpoint.
 
-    fleetpilot up SCENARIO [--speedup X|max] [--port-base N]
+    fleetpilot up SCENARIO [--speedup X|max] [--port-base N] [--mqtt URL]
 
 Exit status: 0 on a clean stop; 1 if the fleet could not start or a process died; 2 bad input.
 """
@@ -42,7 +42,7 @@ async def _up(args: argparse.Namespace, scenario, out) -> int:
 
     ports = FleetPorts(port_base=args.port_base)
     processes = FleetProcesses(scenario_path=args.scenario, scenario=scenario, ports=ports, out_dir=out,
-                               speedup=args.speedup)
+                               speedup=args.speedup, mqtt_url=args.mqtt)
     sysids = [v.sysid for v in scenario.vessels]
     try:
         processes.start()
@@ -69,7 +69,7 @@ async def _up(args: argparse.Namespace, scenario, out) -> int:
             return EXIT_FAILED
         finally:
             await probe.close()
-        print(format_endpoints(scenario, ports, speedup=args.speedup, out=out), flush=True)
+        print(format_endpoints(scenario, ports, speedup=args.speedup, out=out, mqtt_url=args.mqtt), flush=True)
         try:
             while not processes.exited():
                 await asyncio.sleep(0.2)
@@ -87,12 +87,14 @@ async def _up(args: argparse.Namespace, scenario, out) -> int:
         await processes.stop()
 
 
-def format_endpoints(scenario, ports, *, speedup: str, out) -> str:
+def format_endpoints(scenario, ports, *, speedup: str, out, mqtt_url: str | None = None) -> str:
     lines = [f"fleet up: {scenario.name}, {len(scenario.vessels)} vessel(s), speedup {speedup}, "
              f"port base {ports.port_base}",
              f"  ground-station output (every vessel streams here): udpin:0.0.0.0:{ports.gcs_output}"]
     for v in scenario.vessels:
         lines.append(f"  vessel {v.sysid} ({v.role}): udpout:{ports.host}:{ports.vessel_gcs(v.sysid)}")
+    if mqtt_url is not None:
+        lines.append(f"  MQTT: the bridge publishes fleetpilot/{scenario.name}/... to {mqtt_url}")
     lines.append(f"  logs and simulator outputs: {out}")
     lines.append(f"  e.g. fleetpilot gcs upload MISSION --connect udpin:0.0.0.0:{ports.gcs_output}; "
                  "Ctrl-C stops the fleet")
