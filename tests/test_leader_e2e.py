@@ -56,6 +56,8 @@ def test_leader_flies_the_fms_route_across_the_islands(missions_dir, tmp_path, f
     gcs = Gcs(fleet_ports)
     try:
         gcs.wait_heartbeat(timeout_s=30.0)
+        # as an operator would: arm once the vessel has a position from the simulator (PreArm)
+        assert gcs.recv("GLOBAL_POSITION_INT", timeout_s=60.0, where=lambda m: m.lat != 0) is not None
         lat, lon = scenario.chart.latlon_of(goal)
         items = [gcs.item(0, scenario.leader.xy_m, frame=mavlink.MAV_FRAME_GLOBAL), gcs.item(1, goal)]
         assert gcs.upload(items) == mavlink.MAV_MISSION_ACCEPTED
