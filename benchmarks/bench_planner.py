@@ -15,6 +15,8 @@ the default safety distance. For each grid:
   arguments for its second pass (the same speed map W, goal source and dx), best of as many
   runs, interleaved with the plan's so that both see the same machine load;
 * ``ratio``: fms plan / bare tt (the target at 1000^2 is at most 1.2);
+* ``tt W=1``: for scale, one travel_time call on the same grid with no land and W = 1 (every
+  cell marched);
 * ``dijkstra``: ``scipy.sparse.csgraph.dijkstra`` from the goal on the 8-connected grid of
   water cells (a diagonal only where both cells beside it are water), edge cost its length over
   the mean W of its two cells, the same objective as FMS; graph building and search timed
@@ -131,10 +133,13 @@ def skfmm_untraced_bytes_per_cell(n: int) -> tuple[float, float]:
     """(peak RSS increase, tracemalloc peak) of one bare skfmm.travel_time call on an n^2 grid
     in a fresh process, bytes per cell: the gap is scikit-fmm's C++ working memory, which
     tracemalloc does not see."""
+    # VmHWM (this process's peak RSS, kB) rather than getrusage's ru_maxrss, which a child
+    # inherits from a larger parent
     code = (
-        "import resource, tracemalloc, numpy as np, skfmm; n = %d; w = np.ones((n, n)); phi = np.ones((n, n)); "
-        "phi[n // 2, n // 2] = -1.0; r0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
-        "skfmm.travel_time(phi, w); r1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
+        "import re, tracemalloc, numpy as np, skfmm; n = %d; "
+        "hwm = lambda: int(re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1)); "
+        "w = np.ones((n, n)); phi = np.ones((n, n)); phi[n // 2, n // 2] = -1.0; r0 = hwm(); "
+        "skfmm.travel_time(phi, w); r1 = hwm(); "
         "tracemalloc.start(); skfmm.travel_time(phi, w); peak = tracemalloc.get_traced_memory()[1]; "
         "print((r1 - r0) * 1024 / n / n, peak / n / n)"
     ) % n
@@ -147,18 +152,20 @@ def main(sizes) -> None:
     print(f"planner benchmark: {WORLD_M / 1000:g} km random-island world, start {START_XY_M} m, goal {GOAL_XY_M} m, "
           f"default safety distance {planner.DEFAULT_SAFETY_DISTANCE_M:g} m")
     head = (f"{'cells':>10} {'cell m':>6} {'fms plan s':>10} {'warm s':>7} {'bare tt s':>9} {'ratio':>6} "
+            f"{'tt W=1 s':>8} "
             f"{'dijkstra s':>10} | {'fms len m':>9} {'clr m':>6} | {'fmm len m':>9} {'clr m':>6} | "
             f"{'dijk len m':>10} {'clr m':>6} | {'peak B/cell':>11}")
     print(head)
     print("-" * len(head))
     edt_rows = []
     for n in sizes:
-        repeats = 7 if n <= 1000 else 3
+        repeats = 15 if n <= 1000 else 5
         template = island_world(n)
         phi, w = second_pass_args(template)
-        plan_s = bare_s = math.inf
+        ones = np.ones(template.shape)
+        plan_s = warm_s = bare_s = open_s = math.inf
         route = None
-        for _ in range(repeats):  # interleaved, so that both see the same load
+        for _ in range(repeats):  # interleaved, so that all see the same machine load
             t0 = time.perf_counter()
             skfmm.travel_time(phi, w, dx=1.0)
             bare_s = min(bare_s, time.perf_counter() - t0)
@@ -166,7 +173,12 @@ def main(sizes) -> None:
             t0 = time.perf_counter()
             route = planner.plan_route(chart, start_xy_m=START_XY_M, goal_xy_m=GOAL_XY_M)
             plan_s = min(plan_s, time.perf_counter() - t0)
-        warm_s, _ = best_of(lambda: planner.plan_route(template, start_xy_m=START_XY_M, goal_xy_m=GOAL_XY_M), repeats)
+            t0 = time.perf_counter()
+            planner.plan_route(chart, start_xy_m=START_XY_M, goal_xy_m=GOAL_XY_M)  # its EDT is cached now
+            warm_s = min(warm_s, time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            skfmm.travel_time(phi, ones, dx=1.0)
+            open_s = min(open_s, time.perf_counter() - t0)
         fmm = planner.plan_route(template, start_xy_m=START_XY_M, goal_xy_m=GOAL_XY_M, method="fmm")
         dijkstra_s, dijkstra_xy = dijkstra_route(template)
 
@@ -177,6 +189,7 @@ def main(sizes) -> None:
         tracemalloc.stop()
 
         print(f"{n:>5}^2    {template.cell_m:>6g} {plan_s:>10.3f} {warm_s:>7.3f} {bare_s:>9.3f} {plan_s / bare_s:>6.2f} "
+              f"{open_s:>8.3f} "
               f"{dijkstra_s:>10.2f} | {route.length_m:>9.0f} {route.min_clearance_m:>6.0f} | "
               f"{fmm.length_m:>9.0f} {fmm.min_clearance_m:>6.0f} | "
               f"{planner.polyline_length_m(dijkstra_xy):>10.0f} {planner.min_clearance_m(template, dijkstra_xy):>6.0f} | "
