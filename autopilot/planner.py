@@ -19,8 +19,9 @@ the start, which has one minimum only, the goal.
 * **direct**: the straight legs, checked against land.
 
 The first pass is the chart's exact Euclidean distance transform (``Chart.distance_to_land_m``,
-scipy's EDT), not a marching pass: measured against ``skfmm.distance`` it is 5-10 times faster
-and gives the same route (``benchmarks/bench_planner.py`` prints both). ``d`` is taken as the
+scipy's EDT), not a marching pass: measured against ``skfmm.distance`` it is 6-20 times faster
+and gives the same route, the two dense paths never more than half a cell apart
+(``benchmarks/bench_planner.py`` prints both). ``d`` is taken as the
 distance from a cell centre to the nearest land cell's edge, ``EDT - cell/2``, which is what
 ``skfmm.distance`` measures from a zero contour on the cell faces.
 
