@@ -405,3 +405,27 @@ def test_descent_reaches_the_goal_from_every_reachable_start(seed, ny, nx, land_
     # every step of the dense path is at most half a cell, or one cell centre to the next
     steps = np.hypot(*np.diff(route.dense_xy_m, axis=0).T)
     assert steps.max() <= math.sqrt(2.0) * cell_m + 1e-9
+
+
+@pytest.mark.parametrize("method", ["fms", "fmm"])
+def test_descent_reaches_the_goal_from_every_water_cell_of_a_chart(method):
+    # exhaustive on one irregular chart: every water cell is a start, from a point off its centre
+    rng = np.random.default_rng(11)
+    land = ndimage.gaussian_filter(rng.random((24, 26)), 1.2) < 0.45
+    labels, _ = ndimage.label(~land)
+    chart = chart_of(land, cell_m=10.0)
+    goal_cell = tuple(np.argwhere(labels == np.bincount(labels.ravel())[1:].argmax() + 1)[0])
+    goal = chart.centre_of(*goal_cell)
+    reached = 0
+    for iy, ix in np.argwhere(~land):
+        start = (chart.centre_of(iy, ix)[0] + 3.1, chart.centre_of(iy, ix)[1] - 2.3)
+        if labels[iy, ix] != labels[goal_cell]:
+            with pytest.raises(NoRouteError):
+                plan_route(chart, start_xy_m=start, goal_xy_m=goal, method=method, safety_distance_m=40.0)
+            continue
+        route = plan_route(chart, start_xy_m=start, goal_xy_m=goal, method=method, safety_distance_m=40.0)
+        assert tuple(route.dense_xy_m[-1]) == goal and tuple(route.waypoints_xy_m[-1]) == goal
+        inner = route.dense_xy_m[1:-1]  # all in the safe region: half a cell or more from land
+        assert not len(inner) or chart.clearance_m(inner).min() >= 5.0 - 1e-9
+        reached += 1
+    assert reached > 100
