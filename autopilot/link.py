@@ -56,7 +56,8 @@ class TlogWriter:
 
 @dataclass(kw_only=True)
 class LinkStats:
-    """Counters of one endpoint; ``invalid_datagrams`` counts what was not valid MAVLink."""
+    """Counters of one endpoint; ``invalid_datagrams`` counts what was not valid MAVLink;
+    bytes are UDP payload bytes (MAVLink frames), not counting IP/UDP headers."""
 
     datagrams_in: int = 0
     messages_in: int = 0
@@ -64,6 +65,16 @@ class LinkStats:
     messages_out: int = 0
     send_errors: int = 0
     by_type_in: dict[str, int] = field(default_factory=dict)
+    bytes_in: int = 0
+    datagrams_out: int = 0
+    bytes_out: int = 0
+
+    def as_dict(self) -> dict[str, int | dict[str, int]]:
+        """The counters as plain JSON-able values (``by_type_in`` sorted by type)."""
+        return {"datagrams_in": self.datagrams_in, "bytes_in": self.bytes_in, "messages_in": self.messages_in,
+                "invalid_datagrams": self.invalid_datagrams, "datagrams_out": self.datagrams_out,
+                "bytes_out": self.bytes_out, "messages_out": self.messages_out, "send_errors": self.send_errors,
+                "by_type_in": dict(sorted(self.by_type_in.items()))}
 
 
 class MavEndpoint(asyncio.DatagramProtocol):
@@ -160,6 +171,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
+        self.stats.bytes_in += len(data)
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises a few non-MAVError types on hostile input
@@ -200,6 +212,8 @@ class MavEndpoint(asyncio.DatagramProtocol):
             return
         self._transport.sendto(frame, dest)
         self.stats.messages_out += 1
+        self.stats.datagrams_out += 1
+        self.stats.bytes_out += len(frame)
         if self._tlog is not None:
             self._tlog.write(frame)
 
@@ -211,8 +225,11 @@ class MavEndpoint(asyncio.DatagramProtocol):
         frames = [msg.pack(self.mav) for msg in msgs]
         if dest is None or self._transport is None or not frames:
             return
-        self._transport.sendto(b"".join(frames), dest)
+        datagram = b"".join(frames)
+        self._transport.sendto(datagram, dest)
         self.stats.messages_out += len(frames)
+        self.stats.datagrams_out += 1
+        self.stats.bytes_out += len(datagram)
         if self._tlog is not None:
             for frame in frames:
                 self._tlog.write(frame)
@@ -225,6 +242,8 @@ class MavEndpoint(asyncio.DatagramProtocol):
         for dest in addrs:
             self._transport.sendto(frame, dest)
         self.stats.messages_out += len(addrs)
+        self.stats.datagrams_out += len(addrs)
+        self.stats.bytes_out += len(frame) * len(addrs)
         if self._tlog is not None:
             self._tlog.write(frame)
 

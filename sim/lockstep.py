@@ -38,7 +38,9 @@ counted and dropped.
 Outputs in ``out_dir``: ``trajectory.csv`` (every ``record_interval_s`` of simulation time from
 t = 0, and the final instant on a clean stop),
 ``sim-events.jsonl`` (start, missing, join, late, dead, rejoin, collision, stop) and, on a clean
-stop, ``sim-summary.json``.
+stop, ``sim-summary.json`` (with ``timing``: where the stepping's wall time went, the simulator's
+own work against its wait for the replies, each vessel's reply latency; and ``link``: the
+endpoint's datagram, byte and message counters).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -106,6 +108,47 @@ class LockstepParams:
 
 
 @dataclass(kw_only=True)
+class StepTiming:
+    """Where the simulator's wall time goes while stepping, seconds (``time.perf_counter``),
+    summed over the steps: its own work (the sensor scans and nav states, the trajectory rows,
+    encoding and sending the frames, the world's integration and checks) and the wait for the
+    replies; per vessel, the reply latency (frame sent to its HIL_ACTUATOR_CONTROLS received)
+    and how often it was the last to answer (the one the step waited for)."""
+
+    steps: int = 0
+    sense_s: float = 0.0
+    record_s: float = 0.0
+    send_s: float = 0.0
+    wait_s: float = 0.0
+    integrate_s: float = 0.0
+    pace_s: float = 0.0
+    reply_latency_sum_s: dict[int, float] = field(default_factory=dict)
+    reply_latency_max_s: dict[int, float] = field(default_factory=dict)
+    replies: dict[int, int] = field(default_factory=dict)
+    last_to_answer: dict[int, int] = field(default_factory=dict)
+
+    def reply(self, sysid: int, latency_s: float) -> None:
+        self.reply_latency_sum_s[sysid] = self.reply_latency_sum_s.get(sysid, 0.0) + latency_s
+        self.reply_latency_max_s[sysid] = max(self.reply_latency_max_s.get(sysid, 0.0), latency_s)
+        self.replies[sysid] = self.replies.get(sysid, 0) + 1
+
+    def as_dict(self) -> dict[str, Any]:
+        """Totals in seconds and per-step means in milliseconds (``sim-summary.json``)."""
+        n = max(1, self.steps)
+        parts = {"sense": self.sense_s, "record": self.record_s, "send": self.send_s,
+                 "wait_replies": self.wait_s, "integrate": self.integrate_s, "pace": self.pace_s}
+        return {
+            "steps": self.steps,
+            "total_s": {k: round(v, 4) for k, v in parts.items()},
+            "per_step_ms": {k: round(1e3 * v / n, 4) for k, v in parts.items()},
+            "reply_latency_mean_ms": {str(s): round(1e3 * self.reply_latency_sum_s[s] / self.replies[s], 4)
+                                      for s in sorted(self.replies)},
+            "reply_latency_max_ms": {str(s): round(1e3 * v, 3) for s, v in sorted(self.reply_latency_max_s.items())},
+            "last_to_answer": {str(s): v for s, v in sorted(self.last_to_answer.items())},
+        }
+
+
+@dataclass(kw_only=True)
 class VesselLink:
     """What the simulator knows of one vessel's autopilot process."""
 
@@ -155,6 +198,8 @@ class LockstepSimulator:
         self._stepping_wall0: float | None = None
         self._pace_wall0 = 0.0
         self._pace_t0_s = 0.0
+        self.timing = StepTiming()
+        self._sent_at = 0.0
 
     # -- life cycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> dict[str, Any]:
@@ -224,6 +269,8 @@ class LockstepSimulator:
             "min_obstacle_clearance_m": finite(self.world.min_obstacle_clearance_m),
             "min_vessel_separation_m": finite(self.world.min_vessel_separation_m),
             "record_interval_s": self._record_every_steps * self.world.step_s,
+            "timing": self.timing.as_dict(),
+            "link": self._endpoint.stats.as_dict() if self._endpoint else None,
         }
 
     # -- stepping -----------------------------------------------------------------------------
@@ -271,22 +318,27 @@ class LockstepSimulator:
                 pass
 
     async def _step_once(self, trajectory: TrajectoryWriter) -> None:
-        world = self.world
+        world, timing, clock = self.world, self.timing, time.perf_counter
         t_s = world.time_s
         live = {s for s, link in self.links.items() if link.live}
+        t0 = clock()
         await self._pace(t_s, speedup=self.params.speedup if live else min(self.params.speedup or 1.0, 1.0))
+        t1 = clock()
         if world.steps == 0 and self._hold_frames is not None:
             scans, navs = self._hold_frames  # step 0 is the frame the hold was repeating
         else:
             scans, navs = world.scan_ranges_m(), world.nav_states()
+        t2 = clock()
         if world.steps % self._record_every_steps == 0:
             self._record(trajectory, navs)
+        t3 = clock()
         if time_usec_of(t_s) != self._awaited_usec:
             self._answered_now = set()
         self._awaited_usec = time_usec_of(t_s)
         self._waiting = live - self._answered_now
         self._answered.clear()
         self._send_frames(scans, navs, skip=self._answered_now)
+        t4 = self._sent_at = clock()
         if self._waiting:
             try:
                 async with asyncio.timeout(self.params.reply_timeout_s):
@@ -296,8 +348,17 @@ class LockstepSimulator:
         else:
             await asyncio.sleep(0)  # let datagrams and signals in
         self._waiting = set()
+        t5 = clock()
         for c in world.step():
             self._collision(c)
+        t6 = clock()
+        timing.steps += 1
+        timing.pace_s += t1 - t0
+        timing.sense_s += t2 - t1
+        timing.record_s += t3 - t2
+        timing.send_s += t4 - t3
+        timing.wait_s += t5 - t4
+        timing.integrate_s += t6 - t5
 
     def _record(self, trajectory: TrajectoryWriter, navs) -> None:
         trajectory.write(self.world.trajectory_rows({s: link.mode for s, link in self.links.items()}, navs))
@@ -400,8 +461,10 @@ class LockstepSimulator:
             self.world.set_controls(link.sysid, rudder=rudder, throttle=throttle)
             link.consecutive_misses = 0
             if link.sysid in self._waiting:
+                self.timing.reply(link.sysid, time.perf_counter() - self._sent_at)
                 self._waiting.discard(link.sysid)
                 if not self._waiting:
+                    self.timing.last_to_answer[link.sysid] = self.timing.last_to_answer.get(link.sysid, 0) + 1
                     self._answered.set()
 
     def _rejoin(self, link: VesselLink, t_s: float) -> None:

@@ -169,6 +169,12 @@ def test_lockstep_with_a_late_joiner_that_dies_and_rejoins(fleet_ports, tmp_path
     assert counters["late_replies"]["3"] >= 3
     assert summary["stopped_by"] == "signal" and summary["steps"] > 100
     assert summary["sim_time_s"] == pytest.approx(summary["steps"] * 0.1)
+    timing = summary["timing"]  # where the stepping's wall time went, and the link's counters
+    assert timing["steps"] == summary["steps"] and timing["total_s"]["wait_replies"] > 0
+    assert set(timing["reply_latency_mean_ms"]) <= {"1", "2", "3"} and timing["last_to_answer"]
+    link = summary["link"]
+    assert link["datagrams_out"] >= summary["steps"] and link["bytes_in"] > 0
+    assert link["by_type_in"]["HIL_ACTUATOR_CONTROLS"] >= summary["steps"]
 
     with (out / "trajectory.csv").open() as f:
         rows = list(csv.DictReader(f))
@@ -266,10 +272,12 @@ def test_send_together_puts_messages_in_one_datagram_in_order():
         datagrams = rx.stats.datagrams_in
         tx.close(), rx.close()
         await tx.wait_closed(), await rx.wait_closed()
-        return got, datagrams
+        return got, datagrams, tx.stats, rx.stats
 
-    got, datagrams = asyncio.run(exchange())
+    got, datagrams, tx_stats, rx_stats = asyncio.run(exchange())
     assert got == ["HEARTBEAT", "SYSTEM_TIME"] and datagrams == 1
+    assert (tx_stats.datagrams_out, tx_stats.messages_out) == (1, 2)
+    assert tx_stats.bytes_out == rx_stats.bytes_in > 0
 
 
 def test_an_autopilot_always_a_step_late_is_given_up_and_not_waited_for_again(fleet_ports, tmp_path, write_scenario):
