@@ -12,15 +12,17 @@ bearings and courses clockwise from north.
 **Forces are velocity demands.** This is a kinematic APF: a force is expressed in m/s and the
 ship is commanded to move along it. So ``k`` of eq. 25 is in 1/s and ``beta`` of eq. 27 in
 m^4/s (``beta * m^-3`` is m/s). The commanded velocity is the resultant's direction at speed
-``clip(|F|, min_speed_mps, max_speed_mps)``, scaled down by the cosine of the angle between the
+``clip(|F|, min_speed_mps, max_speed_mps)``, scaled down with the cosine of the angle between the
 resultant and the ship's present course (a ship told to turn round slows while it turns): never
 above what the vessel can do, never below ``min_speed_mps`` while in avoidance, so the ship
 keeps steerage (``force_to_velocity_mps``).
 
 **A moving goal.** A follower's goal is its slot, which moves with the leader. ``step_avoidance``
 takes the slot's velocity (``goal_velocity_xy_mps``, the leader's) and adds it to the attraction
-of eq. 25, which is then the attraction to the slot's lead point ``X_g + v_g / k``; with a zero
-goal velocity everything is the paper's.
+of eq. 25, which is then the attraction to the slot's lead point ``X_g + v_g / k``, and the
+commanded speed is at least the goal's speed ``|v_g|`` (before the turning cosine), so where
+attraction and repulsion nearly cancel the follower goes round at its slot's pace instead of
+crawling behind it; with a zero goal velocity everything is the paper's.
 
 **Distances are measured from the obstacle's edge.** An obstacle is a point, optionally with a
 radius; rho of eq. 26-27 is the clearance ``|X - O| - radius``. Sensor returns (OBSTACLE_DISTANCE)
@@ -45,8 +47,9 @@ How the vessel process wires it (per control step, follower):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -109,6 +112,11 @@ class ApfParams:
     stall_ignore_within_m: float = 50.0
     #: lateral offsets of the obstacles' centroid below this count as collinear, m
     collinear_tolerance_m: float = 1.0
+    #: how much the commanded speed follows the cosine of the turn asked for: the speed is
+    #: scaled by ``1 - s + s cos(angle)`` (1: the full cosine, a ship told to turn abeam stops
+    #: to its minimum speed; 0.5: it turns abeam at half speed and only slows to the minimum
+    #: when told to turn round); see ``force_to_velocity_mps``
+    turn_slowdown: float = 0.5
     #: leave avoidance after nothing has been within ``influence_m`` for this long, s
     exit_hold_s: float = 3.0
     #: the command's speed limits in avoidance, m/s
@@ -134,28 +142,80 @@ class ApfParams:
         _require(self.min_rho_m < self.virtual_offset_m,
                  f"min_rho_m ({self.min_rho_m:g}) must be less than virtual_offset_m ({self.virtual_offset_m:g})")
         _require(self.stall_force_ratio < 1.0, f"stall_force_ratio must be below 1, got {self.stall_force_ratio!r}")
+        _require(math.isfinite(self.turn_slowdown) and 0.0 <= self.turn_slowdown <= 1.0,
+                 f"turn_slowdown must be in [0, 1], got {self.turn_slowdown!r}")
         _require(self.min_speed_mps < self.max_speed_mps,
                  f"min_speed_mps ({self.min_speed_mps:g}) must be below max_speed_mps ({self.max_speed_mps:g})")
         _require(isinstance(self.max_virtual_obstacles, int) and not isinstance(self.max_virtual_obstacles, bool)
                  and self.max_virtual_obstacles >= 0,
                  f"max_virtual_obstacles must be an integer >= 0, got {self.max_virtual_obstacles!r}")
 
+    @classmethod
+    def from_params(cls, params: Mapping[str, float]) -> "ApfParams":
+        """The APF of the vessel parameters in force (``autopilot.params``: the ``APF_*`` rows
+        of :data:`APF_PARAM_NAMES`, and ``FORM_SPD_MAX`` as the speed limit); the fields not
+        in the table keep their defaults. Raises ValueError as the constructor does."""
+        values: dict[str, float | int] = {f: float(params[name]) for f, name in APF_PARAM_NAMES.items()}
+        values["max_virtual_obstacles"] = int(values["max_virtual_obstacles"])
+        return cls(**values)
+
+
+#: ApfParams field -> the vessel parameter (autopilot.params) it is built from.
+APF_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
+    "attraction_gain_per_s": "APF_K_ATT",
+    "repulsion_gain_m4_per_s": "APF_BETA",
+    "influence_m": "APF_RHO0",
+    "collision_margin_m": "APF_MARGIN",
+    "virtual_gain_m4_per_s": "APF_VBETA",
+    "virtual_influence_m": "APF_VRHO0",
+    "virtual_offset_m": "APF_VOFFSET",
+    "max_virtual_obstacles": "APF_VMAX",
+    "stall_window_s": "APF_STALL_S",
+    "stall_progress_m": "APF_STALL_M",
+    "exit_hold_s": "APF_EXIT_S",
+    "min_speed_mps": "APF_SPD_MIN",
+    "max_speed_mps": "FORM_SPD_MAX",
+})
+
 
 @dataclass(frozen=True, kw_only=True)
 class PeerRepulsionParams:
     """Repulsion between vessels (issue 5 item 6; the paper does not treat it): eq. 27 with its
-    own gain, acting on peers closer than ``safety_distance_m`` (centre to centre)."""
+    own gain, acting on peers closer than ``safety_distance_m`` (centre to centre).
+
+    ``keep_out_m`` moves the pole out as ``collision_margin_m`` does for obstacles: rho is the
+    distance minus ``keep_out_m`` and rho0 = ``safety_distance_m - keep_out_m``, so the
+    repulsion still starts at the safety distance but grows without bound as two vessels near
+    ``keep_out_m`` apart (0: eq. 27 centre to centre)."""
 
     #: beta for peers, m^4/s (about 5 m/s at half the safety distance of 100 m)
     gain_m4_per_s: float = 1.25e6
     #: the repulsion's influence distance: peers closer than this repel, m
     safety_distance_m: float = 100.0
+    #: the repulsion's pole, centre to centre, m
+    keep_out_m: float = 0.0
     min_rho_m: float = 1.0
 
     def __post_init__(self) -> None:
         _finite_positive(self, ("gain_m4_per_s", "safety_distance_m", "min_rho_m"))
-        _require(self.min_rho_m < self.safety_distance_m,
-                 f"min_rho_m ({self.min_rho_m:g}) must be less than safety_distance_m ({self.safety_distance_m:g})")
+        _require(math.isfinite(self.keep_out_m) and self.keep_out_m >= 0.0,
+                 f"keep_out_m must be >= 0 and finite, got {self.keep_out_m!r}")
+        _require(self.keep_out_m + self.min_rho_m < self.safety_distance_m,
+                 f"keep_out_m + min_rho_m ({self.keep_out_m:g} + {self.min_rho_m:g}) must be less than "
+                 f"safety_distance_m ({self.safety_distance_m:g})")
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, float]) -> "PeerRepulsionParams":
+        """From the vessel parameters in force (:data:`PEER_PARAM_NAMES`)."""
+        return cls(**{f: float(params[name]) for f, name in PEER_PARAM_NAMES.items()})
+
+
+#: PeerRepulsionParams field -> the vessel parameter (autopilot.params) it is built from.
+PEER_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
+    "gain_m4_per_s": "PEER_BETA",
+    "safety_distance_m": "PEER_SAFE_DIST",
+    "keep_out_m": "PEER_KEEP_OUT",
+})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -298,13 +358,14 @@ def resultant_force(
 
 def peer_repulsion(own_xy_m: ArrayLike, peers_xy_m: ArrayLike, *, params: PeerRepulsionParams) -> np.ndarray:
     """The summed repulsion (m/s) of every peer closer than ``safety_distance_m``: eq. 27 with
-    the peer's position as the obstacle, rho centre to centre, rho0 = the safety distance.
+    the peer's position as the obstacle, rho centre to centre less ``keep_out_m``, rho0 = the
+    safety distance less ``keep_out_m``.
     Add it to whatever the vessel commands (consensus or avoidance), then saturate."""
     pos = _xy(own_xy_m, "own_xy_m")
     peers = _points(peers_xy_m, "peers_xy_m")
     dist = np.hypot(*(pos - peers).T).reshape(-1)
     return _repulsions(pos, peers, dist, gain=params.gain_m4_per_s, influence_m=params.safety_distance_m,
-                       margin_m=0.0, min_rho_m=params.min_rho_m).sum(axis=0)
+                       margin_m=params.keep_out_m, min_rho_m=params.min_rho_m).sum(axis=0)
 
 
 def force_to_velocity_mps(
@@ -314,21 +375,28 @@ def force_to_velocity_mps(
     min_speed_mps: float,
     fallback_unit_xy: ArrayLike,
     course_unit_xy: ArrayLike | None = None,
+    pace_mps: float = 0.0,
+    turn_slowdown: float = 1.0,
 ) -> np.ndarray:
     """The commanded velocity in avoidance: the force's direction at speed
-    ``clip(|F|, min_speed_mps, max_speed_mps)``; a zero force takes ``fallback_unit_xy``'s
-    direction (keep going as before). With ``course_unit_xy`` (the ship's present course) the
-    speed is first scaled by ``max(cos(angle between the two), 0)``: a ship told to turn round
-    slows to ``min_speed_mps`` while it turns instead of carrying its way toward what repels it."""
+    ``clip(max(|F|, pace_mps), min_speed_mps, max_speed_mps)``; a zero force takes
+    ``fallback_unit_xy``'s direction (keep going as before). ``pace_mps`` is a moving goal's
+    speed (0 for the paper's fixed goal): where attraction and repulsion nearly cancel, the
+    ship still goes round at its goal's pace rather than crawling, so a follower does not fall
+    far behind its slot. With ``course_unit_xy`` (the ship's present course) the speed is
+    then scaled by ``max(1 - s + s cos(angle between the two), 0)``, ``s = turn_slowdown``
+    (1: the full cosine): a ship told to turn round slows to ``min_speed_mps`` while it turns
+    instead of carrying its way toward what repels it."""
     f = _xy(force_xy_mps, "force_xy_mps")
     magnitude = float(np.hypot(f[0], f[1]))
     if magnitude > 0.0:
         unit = f / magnitude
     else:
         unit = _unit_or(np.asarray(fallback_unit_xy, dtype=float), np.array([0.0, 1.0]))
-    speed = min(magnitude, max_speed_mps)
+    speed = min(max(magnitude, pace_mps), max_speed_mps)
     if course_unit_xy is not None:
-        speed *= max(float(unit @ np.asarray(course_unit_xy, dtype=float)), 0.0)
+        cos = float(unit @ np.asarray(course_unit_xy, dtype=float))
+        speed *= max(1.0 - turn_slowdown + turn_slowdown * cos, 0.0)
     return unit * max(speed, min_speed_mps)
 
 
@@ -413,8 +481,9 @@ class AvoidanceEntered:
 
     @property
     def text(self) -> str:
-        """For STATUSTEXT (at most 50 characters)."""
-        return f"avoidance entered: obstacle {self.clearance_m:.0f} m"
+        """For STATUSTEXT (at most 50 characters), in the agreed format that
+        ``autopilot.report.parse_event_text`` reads: ``AVOID enter t=<s> ...``."""
+        return f"AVOID enter t={self.t_s:.1f} obstacle {self.clearance_m:.0f} m"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -425,7 +494,8 @@ class AvoidanceLeft:
 
     @property
     def text(self) -> str:
-        return f"avoidance left after {self.duration_s:.0f} s"
+        """``AVOID leave t=<s> ...`` (the agreed format)."""
+        return f"AVOID leave t={self.t_s:.1f} after {self.duration_s:.0f} s"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -437,7 +507,8 @@ class VirtualObstacleAdded:
 
     @property
     def text(self) -> str:
-        return f"virtual obstacle {self.side} ({self.xy_m[0]:.0f},{self.xy_m[1]:.0f})"
+        """``VOBST x=<x_m> y=<y_m> t=<s> <side>`` (the agreed format; local metres)."""
+        return f"VOBST x={self.xy_m[0]:.1f} y={self.xy_m[1]:.1f} t={self.t_s:.1f} {self.side}"
 
 
 AvoidanceEvent = AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded
@@ -487,7 +558,7 @@ def step_avoidance(
 
     - Enter when any obstacle's clearance is within ``influence_m`` (step 2).
     - In avoidance: command along ``F = F_a + sum F_r + sum F'_r`` (eq. 31) at a speed
-      ``clip(|F|, min, max)`` (see ``force_to_velocity_mps``). When the ship is in figure 8's
+      ``clip(max(|F|, |v_g|), min, max)`` (see ``force_to_velocity_mps``). When the ship is in figure 8's
       local minimum (``is_local_minimum``: reason "balance"), or has not got
       ``stall_progress_m`` from where it was for ``stall_window_s`` (reason "no progress"),
       and is not within ``stall_ignore_within_m`` of the goal (its lead point), add a virtual
@@ -552,6 +623,8 @@ def step_avoidance(
     velocity = force_to_velocity_mps(
         forces.total, max_speed_mps=params.max_speed_mps, min_speed_mps=params.min_speed_mps,
         fallback_unit_xy=_unit_or(vel, goal - pos), course_unit_xy=_unit_or(vel, vel) if moving else None,
+        pace_mps=float(np.hypot(*_xy(goal_velocity_xy_mps, "goal_velocity_xy_mps"))),
+        turn_slowdown=params.turn_slowdown,
     )
     return state, AvoidanceCommand(velocity_xy_mps=velocity, forces=forces), tuple(events)
 
@@ -588,6 +661,18 @@ def sectors_to_points(
     return own + d[seen, None] * np.column_stack((np.sin(bearing[seen]), np.cos(bearing[seen])))
 
 
+def cluster_labels(points_xy_m: ArrayLike, *, link_m: float) -> np.ndarray:
+    """The object each point belongs to (N ints, 0..K-1): points closer than ``link_m`` to each
+    other, directly or through others (single linkage), are one object."""
+    pts = _points(points_xy_m, "points_xy_m")
+    _require(math.isfinite(link_m) and link_m > 0.0, f"link_m must be > 0, got {link_m!r}")
+    if len(pts) <= 1:
+        return np.zeros(len(pts), dtype=int)
+    pairs = spatial.cKDTree(pts).query_pairs(link_m, output_type="ndarray")
+    adjacency = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
+    return csgraph.connected_components(adjacency, directed=False)[1]
+
+
 def nearest_per_cluster(points_xy_m: ArrayLike, *, own_xy_m: ArrayLike, link_m: float) -> np.ndarray:
     """Indices of one point per object, nearest first: points closer than ``link_m`` to each
     other (single linkage) are one object, represented by its point nearest the ship. Without
@@ -595,12 +680,10 @@ def nearest_per_cluster(points_xy_m: ArrayLike, *, own_xy_m: ArrayLike, link_m: 
     with it rho is the distance to the object's nearest point, as the APF means."""
     pts = _points(points_xy_m, "points_xy_m")
     own = _xy(own_xy_m, "own_xy_m")
-    _require(math.isfinite(link_m) and link_m > 0.0, f"link_m must be > 0, got {link_m!r}")
     if len(pts) == 0:
+        _require(math.isfinite(link_m) and link_m > 0.0, f"link_m must be > 0, got {link_m!r}")
         return np.zeros(0, dtype=int)
-    pairs = spatial.cKDTree(pts).query_pairs(link_m, output_type="ndarray")
-    adjacency = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
-    _, label = csgraph.connected_components(adjacency, directed=False)
+    label = cluster_labels(pts, link_m=link_m)
     dist = np.hypot(*(pts - own).T)
     nearest = {}
     for k in np.argsort(dist, kind="stable"):

@@ -19,6 +19,7 @@ import enum
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -118,7 +119,7 @@ class FormationGains:
     """
 
     #: k of the law, 1/s: the relative-position error decays at this rate per unit in-degree
-    consensus_gain_per_s: float = 0.007
+    consensus_gain_per_s: float = 0.008
     #: a follower's speed limit (the paper's "maximum speed limit" of sec. V.A.3), m/s
     max_speed_mps: float = 25.0 * KNOT_MPS
     #: below this commanded speed ``velocity_to_setpoints`` keeps the fallback course, m/s
@@ -131,6 +132,20 @@ class FormationGains:
             raise ValueError(
                 f"still_below_mps must be in [0, max_speed_mps = {self.max_speed_mps:g}), got {self.still_below_mps!r}"
             )
+
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, float]) -> "FormationGains":
+        """The gains of the vessel parameters in force (``autopilot.params``:
+        :data:`FORMATION_PARAM_NAMES`). Raises ValueError as the constructor does."""
+        return cls(**{f: float(params[name]) for f, name in FORMATION_PARAM_NAMES.items()})
+
+
+#: FormationGains field -> the vessel parameter (autopilot.params) it is built from.
+FORMATION_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
+    "consensus_gain_per_s": "FORM_K",
+    "max_speed_mps": "FORM_SPD_MAX",
+})
 
 
 def _check_positive(name: str, value: float) -> None:
@@ -343,6 +358,67 @@ def propagate_along_route(
     k = min(max(k, 0), len(lengths) - 1)
     unit = legs[k] / lengths[k]
     return starts[k] + (s - cum[k]) * unit, speed_mps * unit
+
+
+# ------------------------------------------------------------------------------------------------
+# The leader as the followers see it: its course over ground, its rate of turn, its pace
+# ------------------------------------------------------------------------------------------------
+#: Below this speed over ground the course is the heading (the slots' rule: autopilot.hil's
+#: NavState.course_rad, and the simulator's ground-truth slot_error_m), m/s.
+COURSE_MIN_SPEED_MPS = 0.05
+
+
+def course_over_ground_rad(velocity_xy_mps: ArrayLike, heading_rad: float,
+                           *, still_below_mps: float = COURSE_MIN_SPEED_MPS) -> float:
+    """Course over ground (radians clockwise from north, in [-pi, pi)) of a velocity (east,
+    north) in m/s; ``heading_rad`` below ``still_below_mps``. The leader's course by this rule
+    is what the slots rotate with."""
+    vx, vy = float(velocity_xy_mps[0]), float(velocity_xy_mps[1])
+    if math.hypot(vx, vy) < still_below_mps:
+        return wrap_pi(heading_rad)
+    return course_of(vx, vy)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TurnRateEstimate:
+    """The leader's rate of turn estimated from its successive courses over ground: the course
+    differences over the time between two reports, low-pass filtered (first order, time
+    constant ``time_constant_s``):
+
+        r_k = r_(k-1) + dt / (tau + dt) * (wrap(chi_k - chi_(k-1)) / dt - r_(k-1))
+
+    rad/s, clockwise positive. Below ``min_speed_mps`` the course means nothing and the
+    estimate decays toward 0. Feed ``rate_radps`` to :func:`slot_velocity_xy_mps`."""
+
+    rate_radps: float = 0.0
+    course_rad: float | None = None
+    time_s: float | None = None
+
+    def update(self, *, course_rad: float, speed_mps: float, time_s: float, time_constant_s: float,
+               min_speed_mps: float = 0.5) -> "TurnRateEstimate":
+        """The estimate after a report of the leader's course at ``time_s`` (seconds); a report
+        no newer than the last changes nothing."""
+        if self.time_s is None or self.course_rad is None:
+            return TurnRateEstimate(rate_radps=0.0, course_rad=course_rad, time_s=time_s)
+        dt = time_s - self.time_s
+        if not dt > 0.0:
+            return self
+        measured = wrap_pi(course_rad - self.course_rad) / dt if speed_mps >= min_speed_mps else 0.0
+        alpha = dt / (time_constant_s + dt)
+        return TurnRateEstimate(rate_radps=self.rate_radps + alpha * (measured - self.rate_radps),
+                                course_rad=course_rad, time_s=time_s)
+
+
+def leader_pace_factor(*, slot_errors_m: Iterable[float], pace_per_m: float, min_factor: float,
+                       tolerance_m: float = 0.0) -> float:
+    """The fraction of its cruise speed the leader sails at while its followers form up (issue 5
+    item 8): ``clip(1 - pace_per_m * max(e_max - tolerance_m, 0), min_factor, 1)`` with
+    ``e_max`` the largest slot error (metres) among the followers it hears. ``pace_per_m = 0``
+    (or no follower heard) is 1: full cruise speed."""
+    worst = max((float(e) for e in slot_errors_m), default=0.0)
+    if pace_per_m <= 0.0 or not math.isfinite(worst):
+        return 1.0
+    return float(min(1.0, max(min_factor, 1.0 - pace_per_m * max(worst - tolerance_m, 0.0))))
 
 
 # ------------------------------------------------------------------------------------------------

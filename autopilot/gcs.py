@@ -4,7 +4,8 @@ It discovers vessels by their HEARTBEAT (component 1, an autopilot), keeps each 
 telemetry (:class:`VesselTelemetry`), records each one's traffic to ``vessel-<sysid>.tlog``, and
 speaks the client side of the MAVLink services (REFERENCE.md, "Mission protocol", "Commands"):
 
-- mission upload: ``MISSION_COUNT`` -> answer every ``MISSION_REQUEST_INT`` (or the deprecated
+- mission upload (:func:`autopilot.mission_client.upload_items`, which the leader uses for its
+  route too): ``MISSION_COUNT`` -> answer every ``MISSION_REQUEST_INT`` (or the deprecated
   ``MISSION_REQUEST``) for any ``seq``, in any order -> ``MISSION_ACK``; the last message is sent
   again after each silent timeout (the specification's 1500 ms), at most 5 times in a row, then
   the transfer is cancelled (``MISSION_ACK`` MAV_MISSION_OPERATION_CANCELLED to the vehicle);
@@ -38,7 +39,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.link import Address, MavEndpoint, TlogWriter
-from autopilot.missionfile import Mission, MissionItem, item_from_message, item_message
+from autopilot.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
+from autopilot.missionfile import Mission, MissionItem, item_from_message
 
 #: ArduPilot Rover's ``custom_mode`` numbers (REFERENCE.md, "ArduPilot Rover modes")
 ROVER_MODES: dict[int, str] = {
@@ -426,40 +428,23 @@ class GroundStation:
         """Upload ``items`` (seq 0..n-1, item 0 home) to a vessel. Returns when it answers
         MAV_MISSION_ACCEPTED; raises :class:`Refused` (an error MISSION_ACK) or
         :class:`NoResponse` (after the retries; the transfer is then cancelled)."""
-        if [it.seq for it in items] != list(range(len(items))):
-            raise ValueError("mission items must be numbered 0, 1, 2, ...")
         p = self.params
-        with self._subscribe(sysid, ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")) as queue:
-            last: mavlink.MAVLink_message = mavlink.MAVLink_mission_count_message(
-                sysid, VESSEL_COMPID, len(items), mission_type)
-            self.send(sysid, last)
-            silent = 0
-            while True:
-                try:
-                    msg = await self._next_for_us(queue, timeout_s=p.mission_timeout_s, mission_type=mission_type)
-                except TimeoutError:
-                    silent += 1
-                    if silent > p.mission_retries:
-                        self.send(sysid, mavlink.MAVLink_mission_ack_message(
-                            sysid, VESSEL_COMPID, mavlink.MAV_MISSION_OPERATION_CANCELLED, mission_type))
-                        raise NoResponse(f"vessel {sysid}: mission upload timed out after {p.mission_retries} "
-                                         f"retries of {last.get_type()}") from None
-                    self.send(sysid, last)
-                    continue
-                silent = 0
-                if msg.get_type() == "MISSION_ACK":
-                    if msg.type == mavlink.MAV_MISSION_ACCEPTED:
-                        vessel = self.vessels.get(sysid)
-                        if vessel is not None and mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
-                            vessel.reached_seqs.clear()  # a new mission: nothing of it reached yet
-                            vessel.mission_state = None
-                        return
-                    raise Refused(sysid, "the mission", _enum_name("MAV_MISSION_RESULT", msg.type))
-                if not 0 <= msg.seq < len(items):
-                    continue  # a request for an item we never offered: the vehicle's own error
-                last = item_message(items[msg.seq], target_system=sysid, target_component=VESSEL_COMPID,
-                                    as_int=msg.get_type() == "MISSION_REQUEST_INT", mission_type=mission_type)
-                self.send(sysid, last)
+        with self._subscribe(sysid, UPLOAD_REPLIES) as queue:
+            try:
+                await upload_items(
+                    items, send=lambda msg: self.send(sysid, msg),
+                    receive=lambda timeout_s: self._next_for_us(queue, timeout_s=timeout_s, mission_type=mission_type),
+                    target_system=sysid, target_component=VESSEL_COMPID, timeout_s=p.mission_timeout_s,
+                    retries=p.mission_retries, mission_type=mission_type)
+            except TransferTimeout as exc:
+                raise NoResponse(f"vessel {sysid}: mission upload timed out after {p.mission_retries} "
+                                 f"retries of {exc.last_type}") from None
+            except TransferRefused as exc:
+                raise Refused(sysid, "the mission", _enum_name("MAV_MISSION_RESULT", exc.result)) from None
+        vessel = self.vessels.get(sysid)
+        if vessel is not None and mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+            vessel.reached_seqs.clear()  # a new mission: nothing of it reached yet
+            vessel.mission_state = None
 
     async def download_mission(self, sysid: int,
                                *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> Mission:

@@ -4,9 +4,11 @@ vessel process feeds it each HIL state and carries out what it asks (plan a rout
 
 Per state (:meth:`Helm.step`):
 
-1. the mode's set-point (:mod:`autopilot.modes`): station keeping in HOLD/LOITER/GUIDED/FOLLOW
-   and while a route is being planned; LOS guidance (:mod:`autopilot.guidance`) along the
-   planned route in AUTO and RTL;
+1. the mode's set-point (:mod:`autopilot.modes`): station keeping in HOLD/LOITER/GUIDED and
+   while a route is being planned (a re-plan keeps the route in force until the new one comes);
+   LOS guidance (:mod:`autopilot.guidance`) along the planned route in AUTO and RTL, at
+   ``CRUISE_SPEED`` or the speed the process gives (the leader's pace); in FOLLOW the
+   formation's set-point the process gives (:mod:`autopilot.follower`), else station keeping;
 2. mission progress: a mission waypoint is reached within ``WP_RADIUS`` of it or once the
    route's vertex nearest to it is passed (MISSION_ITEM_REACHED); at the last one the vessel
    goes to HOLD there;
@@ -50,7 +52,7 @@ class PlanRequest:
     generation: int
     start_xy_m: Point
     waypoints_xy_m: tuple[Point, ...]
-    purpose: str  # "mission" or "home"
+    purpose: str  # "mission", "home" or "replan" (the rest of the mission, the route kept meanwhile)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,8 +149,6 @@ class Helm:
             self._plan_mission()
         elif mode == Mode.RTL:
             self._request_plan((self.home_xy_m,), purpose="home")
-        elif mode == Mode.FOLLOW:
-            self._events.append(HelmEvent(kind="text", text="FOLLOW: no leader data, keeping station", severity=5))
         return None
 
     def set_current(self, seq: int) -> str | None:
@@ -199,7 +199,29 @@ class Helm:
         if generation != self._awaiting:
             return
         self._awaiting = None
+        if self._leg is not None and self.mode == Mode.AUTO:  # a re-plan: the route in force stands
+            self._events.append(HelmEvent(kind="text", text=f"Re-plan failed, route kept: {reason}"[:50],
+                                          severity=4))
+            return
         self._enter_hold(f"No route: {reason}")
+
+    def request_replan(self) -> bool:
+        """Plan the rest of the mission again from where the vessel is (its chart changed: an
+        obstacle was found), following the present route until the new one comes
+        (:meth:`accept_route`). False, and nothing asked, unless in AUTO on a route and not
+        already planning."""
+        if self.mode != Mode.AUTO or self._leg is None or self.planning or not self.waypoints_xy_m:
+            return False
+        self._plan_generation += 1
+        self._awaiting = self._plan_generation
+        self._pending = PlanRequest(generation=self._plan_generation, start_xy_m=self._last_xy_m or self.home_xy_m,
+                                    waypoints_xy_m=self.waypoints_xy_m[self.current_seq - 1:], purpose="replan")
+        return True
+
+    @property
+    def segment_index(self) -> int:
+        """The route leg being sailed (from vertex ``segment_index`` to the next); 0 with no route."""
+        return self._leg.segment_index if self._leg else 0
 
     @property
     def planning(self) -> bool:
@@ -210,15 +232,23 @@ class Helm:
         return self._leg.route_xy_m if self._leg else None
 
     # -- the control step -------------------------------------------------------------------
-    def step(self, nav: NavState) -> HelmOutput:
-        """Rudder and throttle for this navigation state, and what happened."""
+    def step(self, nav: NavState, *, follow: Setpoint | None = None,
+             cruise_speed_mps: float | None = None) -> HelmOutput:
+        """Rudder and throttle for this navigation state, and what happened.
+
+        ``follow`` is FOLLOW's set-point (the formation's: :mod:`autopilot.follower`); without
+        one FOLLOW keeps station. ``cruise_speed_mps`` replaces ``CRUISE_SPEED`` on the route
+        this step (the leader's pace, or slowing while it re-plans)."""
         dt = 0.0 if self._last_time_s is None else nav.time_s - self._last_time_s
         if not 0.0 < dt <= MAX_STEP_S:
             dt = 0.0
         self._last_time_s, self._last_xy_m = nav.time_s, nav.xy_m
         if self.station_xy_m is None:
             self.station_xy_m = self._clamped(nav.xy_m)
-        setpoint = self._setpoint(nav)
+        if self.mode == Mode.FOLLOW and follow is not None:
+            setpoint: Setpoint | None = follow
+        else:
+            setpoint = self._setpoint(nav, cruise_speed_mps=cruise_speed_mps)
         self._chart_guard(nav)
         if setpoint is None or self.mode in (Mode.HOLD, Mode.LOITER):  # (now) keeping station
             setpoint = self._station_keeping(nav)
@@ -246,9 +276,9 @@ class Helm:
         self._heading_pid, self._speed_pid = PidState(), PidState()
 
     # -- internals ---------------------------------------------------------------------------
-    def _setpoint(self, nav: NavState) -> Setpoint | None:
+    def _setpoint(self, nav: NavState, *, cruise_speed_mps: float | None) -> Setpoint | None:
         if self.mode in (Mode.AUTO, Mode.RTL) and self._leg is not None:
-            return self._follow_leg(nav)
+            return self._follow_leg(nav, cruise_speed_mps=cruise_speed_mps)
         return self._station_keeping(nav)
 
     def _station_keeping(self, nav: NavState) -> Setpoint:
@@ -257,7 +287,7 @@ class Helm:
                                         course_rad=nav.course_rad, hold_radius_m=p["HOLD_RADIUS"],
                                         hold_speed_mps=p["HOLD_SPEED"])
 
-    def _follow_leg(self, nav: NavState) -> Setpoint | None:
+    def _follow_leg(self, nav: NavState, *, cruise_speed_mps: float | None) -> Setpoint | None:
         leg, p = self._leg, self.params
         assert leg is not None
         cmd = los_command(leg.route_xy_m, leg.segment_index, nav.xy_m, lookahead_m=p["LOS_LOOKAHEAD_M"],
@@ -274,7 +304,8 @@ class Helm:
             self._reached(seq, (wx, wy), last=last)
             if last:
                 return None
-        return Setpoint(course_rad=cmd.course_rad, speed_mps=p["CRUISE_SPEED"])
+        speed = p["CRUISE_SPEED"] if cruise_speed_mps is None else min(max(cruise_speed_mps, 0.0), p["SPD_MAX"])
+        return Setpoint(course_rad=cmd.course_rad, speed_mps=speed)
 
     def _reached(self, seq: int, xy: Point, *, last: bool) -> None:
         if self.mode == Mode.AUTO:

@@ -238,11 +238,16 @@ class MissionServer:
     timeouts are the ground station's, in real time)."""
 
     def __init__(self, *, sysid: int, compid: int, chart: Chart, mission: Mission, send: Send,
-                 announce: Announce, commit: Commit, home: Callable[[], MissionItem]) -> None:
+                 announce: Announce, commit: Commit, home: Callable[[], MissionItem],
+                 accept_from: frozenset[int] | None = None, name: str = "Mission") -> None:
         self.sysid, self.compid = sysid, compid
         self.chart = chart
         self.mission = mission
         self._send, self._announce, self._commit, self._home = send, announce, commit, home
+        #: the system ids that may upload or clear (None: anyone); others get MAV_MISSION_DENIED
+        self.accept_from = accept_from
+        #: what is uploaded, in the STATUSTEXTs ("Mission", "Leader route")
+        self.name = name
         self._upload: _Upload | None = None
         self._last_accepted: tuple[Client, int] | None = None
 
@@ -280,27 +285,38 @@ class MissionServer:
             self._upload = None
             self._ack(up.client, mavlink.MAV_MISSION_OPERATION_CANCELLED)
             self._announce(mavlink.MAV_SEVERITY_WARNING,
-                           f"Mission upload timed out at item {len(up.items)}: old mission kept")
+                           f"{self.name} upload timed out at item {len(up.items)}: old {self.name.lower()} kept")
             return
         up.retries += 1
         up.last_activity_s = now_s
         self._request(up)
 
     # -- upload ------------------------------------------------------------------------------
+    def _refused_sender(self, client: Client) -> bool:
+        """True (and MAV_MISSION_DENIED sent, with a STATUSTEXT) if the client may not write."""
+        if self.accept_from is None or client.sysid in self.accept_from:
+            return False
+        self._ack(client, mavlink.MAV_MISSION_DENIED)
+        self._announce(mavlink.MAV_SEVERITY_WARNING,
+                       f"{self.name} refused from system {client.sysid}: only {_ids(self.accept_from)}")
+        return True
+
     def _on_count(self, msg, client: Client, now_s: float) -> None:
+        if self._refused_sender(client):
+            return
         if msg.mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
             self._ack(client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type=msg.mission_type)
             self._announce(mavlink.MAV_SEVERITY_WARNING, f"Mission type {msg.mission_type} unsupported")
             return
         if self._upload is not None and self._upload.client != client:
             self._ack(client, mavlink.MAV_MISSION_DENIED)
-            self._announce(mavlink.MAV_SEVERITY_WARNING, "Mission upload refused: another upload in progress")
+            self._announce(mavlink.MAV_SEVERITY_WARNING, f"{self.name} upload refused: another upload in progress")
             return
         if msg.count > MAX_ITEMS:
             self._upload = None
             self._ack(client, mavlink.MAV_MISSION_NO_SPACE)
             self._announce(mavlink.MAV_SEVERITY_WARNING,
-                           f"Mission refused: {msg.count} items, at most {MAX_ITEMS} fit")
+                           f"{self.name} refused: {msg.count} items, at most {MAX_ITEMS} fit")
             return
         if msg.count == 0:
             self._upload = None
@@ -324,7 +340,7 @@ class MissionServer:
                 self._upload = None
                 self._ack(client, mavlink.MAV_MISSION_INVALID_SEQUENCE)
                 self._announce(mavlink.MAV_SEVERITY_WARNING,
-                               f"Mission refused: item {msg.seq} of a {up.count}-item upload")
+                               f"{self.name} refused: item {msg.seq} of a {up.count}-item upload")
                 return
             up.last_activity_s = now_s
             self._request(up)  # out of order (or a duplicate): ask again for the one we need
@@ -335,7 +351,7 @@ class MissionServer:
         except MissionRefusal as refusal:
             self._upload = None
             self._ack(client, refusal.result)
-            self._announce(mavlink.MAV_SEVERITY_WARNING, f"Mission refused: {refusal}")
+            self._announce(mavlink.MAV_SEVERITY_WARNING, f"{self.name} refused: {refusal}")
             return
         up.items.append(item)
         up.last_activity_s, up.retries = now_s, 0
@@ -350,21 +366,21 @@ class MissionServer:
             mission = build_mission(items, self.chart, version=self.mission.version + 1)
         except MissionRefusal as refusal:
             self._ack(client, refusal.result)
-            self._announce(mavlink.MAV_SEVERITY_WARNING, f"Mission refused: {refusal}")
+            self._announce(mavlink.MAV_SEVERITY_WARNING, f"{self.name} refused: {refusal}")
             return
         try:
             self._commit(mission)
         except OSError as exc:
             self._ack(client, mavlink.MAV_MISSION_ERROR)
-            self._announce(mavlink.MAV_SEVERITY_ERROR, f"Mission not saved ({exc.strerror}): old mission kept")
+            self._announce(mavlink.MAV_SEVERITY_ERROR, f"{self.name} not saved ({exc.strerror}): old {self.name.lower()} kept")
             return
         self.mission = mission
         self._last_accepted = (client, len(items))
         self._ack(client, mavlink.MAV_MISSION_ACCEPTED)
         if items:
-            self._announce(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {len(mission.waypoints_xy_m)} waypoints")
+            self._announce(mavlink.MAV_SEVERITY_INFO, f"{self.name} accepted: {len(mission.waypoints_xy_m)} waypoints")
         else:
-            self._announce(mavlink.MAV_SEVERITY_INFO, "Mission cleared")
+            self._announce(mavlink.MAV_SEVERITY_INFO, f"{self.name} cleared")
 
     def _request(self, up: _Upload) -> None:
         seq = len(up.items)
@@ -395,6 +411,8 @@ class MissionServer:
         self._send(reply, client.addr)
 
     def _on_clear(self, msg, client: Client, now_s: float) -> None:
+        if self._refused_sender(client):
+            return
         if msg.mission_type not in (mavlink.MAV_MISSION_TYPE_MISSION, mavlink.MAV_MISSION_TYPE_ALL):
             self._ack(client, mavlink.MAV_MISSION_ACCEPTED, mission_type=msg.mission_type)  # nothing to clear
             return
@@ -406,8 +424,12 @@ class MissionServer:
         up = self._upload
         if up is not None and up.client == client and msg.type != mavlink.MAV_MISSION_ACCEPTED:
             self._upload = None  # the client cancelled: the old mission stands
-            self._announce(mavlink.MAV_SEVERITY_WARNING, "Mission upload cancelled: old mission kept")
+            self._announce(mavlink.MAV_SEVERITY_WARNING, f"{self.name} upload cancelled: old {self.name.lower()} kept")
 
     def _ack(self, client: Client, result: int, *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
         self._send(mavlink.MAVLink_mission_ack_message(client.sysid, client.compid, result, mission_type),
                    client.addr)
+
+
+def _ids(sysids: frozenset[int]) -> str:
+    return ",".join(str(s) for s in sorted(sysids))

@@ -15,8 +15,12 @@ Where values come from, later wins (see :func:`params_for_vessel`):
 3. the scenario's ``[params]`` table (validated here: a bad name or value is a ScenarioError);
 4. values a ground station set with ``PARAM_SET``, persisted in the state directory.
 
-The formation and avoidance parameters (``FORM_*``, ``APF_*``, ``PEER_*``) are used by the
-formation laws (issue 5); they are declared here so a ground station sees one table.
+The formation, avoidance and peer parameters (``FORM_*``, ``APF_*``, ``PEER_*``) are what a
+ground station tunes of the formation laws (issue 5): each law's frozen dataclass is built from
+the values in force (``FormationGains.from_params``, ``ApfParams.from_params``,
+``PeerRepulsionParams.from_params``), and their defaults are the laws' tested defaults. Every
+combination is checked by building those dataclasses: a value they refuse is refused here,
+with the parameter named.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+from autopilot.avoidance import APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, PeerRepulsionParams
+from autopilot.formation import FORMATION_PARAM_NAMES, FormationGains
 from autopilot.scenario import KNOT_MPS, Scenario, ScenarioError
 
 #: MAVLink's limit on a parameter name (PARAM_SET.param_id is char[16]).
@@ -104,23 +110,63 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
               description="speed PI: throttle per metre of integrated speed error"),
     ParamSpec(name="SPD_IMAX", unit="1", min_value=0.0, max_value=1.0, default=0.3,
               description="speed PI: limit of the integral term, throttle units"),
-    # -- formation and avoidance (issue 5) ---------------------------------------------------
-    ParamSpec(name="FORM_K", unit="1/s", min_value=0.0, max_value=5.0, default=0.05,
-              description="consensus gain k of the formation law (paper eq. 23)"),
+    # -- formation (issue 5; autopilot.formation.FormationGains.from_params) --------------
+    ParamSpec(name="FORM_K", unit="1/s", min_value=1e-4, max_value=1.0, default=0.008,
+              description="consensus gain k of the formation law (paper eq. 23): the slot error "
+                          "decays at k per unit in-degree, 1/s"),
     ParamSpec(name="FORM_SPD_MAX", unit="m/s", min_value=0.5, max_value=30.0, default=DEFAULT_SPEED_MAX_MPS,
-              description="bound on a follower's commanded speed"),
-    ParamSpec(name="APF_K_ATT", unit="1", min_value=0.0, max_value=100.0, default=1.0,
-              description="APF attraction gain toward the slot (paper eq. 24-25)"),
-    ParamSpec(name="APF_BETA", unit="1", min_value=0.0, max_value=1e9, default=1e6,
-              description="APF repulsion gain beta (paper eq. 26-27)"),
-    ParamSpec(name="APF_RHO0", unit="m", min_value=1.0, max_value=5000.0, default=200.0,
-              description="APF influence distance rho0 (the paper's sensing range)"),
-    ParamSpec(name="APF_VBETA", unit="1", min_value=0.0, max_value=1e9, default=1e6,
-              description="virtual obstacle repulsion gain (paper eq. 29-31)"),
-    ParamSpec(name="APF_VRHO0", unit="m", min_value=1.0, max_value=5000.0, default=100.0,
-              description="virtual obstacle influence distance"),
-    ParamSpec(name="PEER_SAFE_DIST", unit="m", min_value=0.0, max_value=2000.0, default=60.0,
-              description="peers closer than this repel each other"),
+              description="bound on a follower's commanded speed in FOLLOW and avoidance, m/s"),
+    ParamSpec(name="FORM_TURN_TAU", unit="s", min_value=0.1, max_value=60.0, default=2.0,
+              description="time constant of the low-pass filter on the leader's estimated rate of "
+                          "turn (fed forward as the slots' rate, eta_i'), s"),
+    ParamSpec(name="FORM_PACE", unit="1/km", min_value=0.0, max_value=10.0, default=0.0,
+              description="leader's pace: it gives up this fraction of its cruise speed per km of "
+                          "its worst follower's slot error beyond the tolerance; 0 = off"),
+    ParamSpec(name="FORM_PACE_MIN", unit="1", min_value=0.1, max_value=1.0, default=0.5,
+              description="the leader's pace never drops below this fraction of CRUISE_SPEED"),
+    # -- improved APF (issue 5; autopilot.avoidance.ApfParams.from_params) -----------------
+    ParamSpec(name="APF_K_ATT", unit="1/s", min_value=1e-4, max_value=10.0, default=0.02,
+              description="APF attraction gain k toward the slot (paper eq. 24-25): m/s per m, 1/s"),
+    ParamSpec(name="APF_BETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=4.0e6,
+              description="APF repulsion gain beta (paper eq. 26-27), m^4/s"),
+    ParamSpec(name="APF_RHO0", unit="m", min_value=10.0, max_value=5000.0, default=200.0,
+              description="APF influence distance rho0 from an obstacle's edge (the sensing range), m"),
+    ParamSpec(name="APF_MARGIN", unit="m", min_value=0.0, max_value=1000.0, default=10.0,
+              description="APF repulsion pole this far outside an obstacle's edge, m"),
+    ParamSpec(name="APF_VBETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=5.0e5,
+              description="virtual obstacle repulsion gain beta' (paper eq. 29-31), m^4/s"),
+    ParamSpec(name="APF_VRHO0", unit="m", min_value=1.0, max_value=5000.0, default=120.0,
+              description="virtual obstacle influence distance rho0', m"),
+    ParamSpec(name="APF_VOFFSET", unit="m", min_value=1.0, max_value=1000.0, default=40.0,
+              description="a virtual obstacle is set this far abeam of the vessel, m"),
+    ParamSpec(name="APF_VMAX", unit="count", min_value=0, max_value=50, default=6, integer=True,
+              description="most virtual obstacles per avoidance episode (0: the plain APF)"),
+    ParamSpec(name="APF_STALL_S", unit="s", min_value=1.0, max_value=600.0, default=30.0,
+              description="no APF_STALL_M of progress for this long is a local minimum; also the "
+                          "least time between two virtual obstacles, s"),
+    ParamSpec(name="APF_STALL_M", unit="m", min_value=1.0, max_value=1000.0, default=15.0,
+              description="progress that counts against a local minimum, m"),
+    ParamSpec(name="APF_EXIT_S", unit="s", min_value=0.1, max_value=600.0, default=3.0,
+              description="leave avoidance after nothing has been in range for this long, s"),
+    ParamSpec(name="APF_SPD_MIN", unit="m/s", min_value=0.1, max_value=10.0, default=2.0,
+              description="least commanded speed in avoidance (keeps steerage), m/s"),
+    # -- peers (issue 5; autopilot.avoidance.PeerRepulsionParams.from_params) -------------
+    ParamSpec(name="PEER_SAFE_DIST", unit="m", min_value=1.0, max_value=2000.0, default=100.0,
+              description="peers closer than this (centre to centre) repel each other, m"),
+    ParamSpec(name="PEER_KEEP_OUT", unit="m", min_value=0.0, max_value=2000.0, default=0.0,
+              description="the peer repulsion's pole (eq. 27 with rho = distance - this), m"),
+    ParamSpec(name="PEER_BETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=1.25e6,
+              description="peer repulsion gain (eq. 27 between vessels), m^4/s"),
+    ParamSpec(name="PEER_MASK_M", unit="m", min_value=0.0, max_value=500.0, default=30.0,
+              description="range-sensor returns this close to a fresh peer's predicted position "
+                          "are that peer, not an obstacle, m"),
+    # -- the leader's re-planning (issue 5 item 7) -------------------------------------------
+    ParamSpec(name="RPL_DIST", unit="m", min_value=0.0, max_value=5000.0, default=100.0,
+              description="the leader re-plans when its route passes this close to the edge of an "
+                          "obstacle its sensor found; 0 = never, m"),
+    ParamSpec(name="RPL_MARGIN", unit="m", min_value=0.0, max_value=1000.0, default=50.0,
+              description="a found obstacle goes on the leader's chart as land of its sensed "
+                          "extent plus this, m"),
     # -- timeouts and failsafes --------------------------------------------------------------
     ParamSpec(name="SIM_TIMEOUT_S", unit="s", min_value=0.2, max_value=60.0, default=3.0,
               description="no simulator state for this long (wall clock): neutral controls"),
@@ -146,6 +192,22 @@ def _check_combination(values: Mapping[str, float]) -> None:
                          f"{values['CRUISE_SPEED']:g} m/s: followers could never catch up")
     if values["APF_VRHO0"] > values["APF_RHO0"]:
         raise ParamError(f"APF_VRHO0: {values['APF_VRHO0']:g} m exceeds APF_RHO0 = {values['APF_RHO0']:g} m")
+    for build, names in ((FormationGains.from_params, FORMATION_PARAM_NAMES),
+                         (ApfParams.from_params, APF_PARAM_NAMES),
+                         (PeerRepulsionParams.from_params, PEER_PARAM_NAMES)):
+        try:
+            build(values)
+        except ValueError as exc:
+            raise ParamError(_named(str(exc), names)) from None
+
+
+def _named(message: str, names: Mapping[str, str]) -> str:
+    """A law's ValueError in the parameters' words: its field names replaced by the parameter
+    names, the first one mentioned in front (``APF_VOFFSET: APF_VOFFSET (150) must be ...``)."""
+    found = sorted((message.find(f), f) for f in names if f in message)
+    for _, f in sorted(found, key=lambda pair: -len(pair[1])):
+        message = message.replace(f, names[f])
+    return f"{names[found[0][1]]}: {message}" if found else message
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -2,7 +2,8 @@
 MAVLink messages built from SI state (degE7, cm/s, cdeg and ms appear only here).
 
 Streams (shared/CONTRACT.md, "MAVLink endpoints"): HEARTBEAT 1 Hz, SYS_STATUS 1 Hz,
-GLOBAL_POSITION_INT 5 Hz, ATTITUDE 5 Hz, VFR_HUD 2 Hz, MISSION_CURRENT 1 Hz. The clock is
+GLOBAL_POSITION_INT 5 Hz, ATTITUDE 5 Hz, VFR_HUD 2 Hz, MISSION_CURRENT 1 Hz; and a follower in
+FOLLOW sends NAMED_VALUE_FLOAT ``SLOT_ERR`` (its distance from its slot, metres) at 1 Hz. The clock is
 simulation time while the simulator runs (so rates scale with ``--speedup``) and wall time
 otherwise; :class:`StreamSchedule` is told which and restarts its deadlines when it changes.
 
@@ -26,6 +27,7 @@ STREAM_PERIODS_S = {
     "ATTITUDE": 0.2,
     "VFR_HUD": 0.5,
     "MISSION_CURRENT": 1.0,
+    "SLOT_ERR": 1.0,  # a follower's NAMED_VALUE_FLOAT "SLOT_ERR" (its slot error, metres)
 }
 #: The peer link's own stream: this vessel's GLOBAL_POSITION_INT to the other vessels (>= 5 Hz).
 PEER_PERIOD_S = 0.2
@@ -127,3 +129,12 @@ def statustext_chunks(severity: int, text: str, *, chunk_id: int) -> list[mavlin
         return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
     chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
     return [mavlink.MAVLink_statustext_message(severity, c, chunk_id, i) for i, c in enumerate(chunks)]
+
+
+#: NAMED_VALUE_FLOAT name of a follower's slot error (read by autopilot.gcs and the MQTT bridge)
+SLOT_ERROR_NAME = "SLOT_ERR"
+
+
+def named_value_float(*, name: str, value: float, time_s: float) -> mavlink.MAVLink_message:
+    """NAMED_VALUE_FLOAT ``name`` (at most 10 characters) = ``value``, stamped ``time_boot_ms``."""
+    return mavlink.MAVLink_named_value_float_message(time_boot_ms(time_s), name.encode("ascii"), float(value))

@@ -12,13 +12,24 @@ One asyncio event loop; three :class:`~autopilot.link.MavEndpoint` sockets:
 - **peer link** (bound to ``ports.vessel_peer(sysid)``): this vessel's GLOBAL_POSITION_INT to
   every other vessel's peer port at 5 Hz of the vessel's clock; what peers send goes into an
   :class:`autopilot.peers.PeerTable` (stamped on receipt, vessel clock) for the formation laws.
+  The leader's route travels here too, with the mission protocol: whenever the leader plans or
+  re-plans, it uploads the route (item 0 its home, then the route's points) to every follower,
+  the leader the client (:func:`autopilot.mission_client.upload_items`, one ``route-<sysid>``
+  loop per follower, so the lockstep answers keep flowing meanwhile); a follower's peer link runs
+  a :class:`autopilot.mission.MissionServer` that takes a route only from the leader's sysid
+  (anyone else gets MAV_MISSION_DENIED) and keeps it as the leader's route, not its own mission.
+
+Each HIL state goes through the vessel's :class:`autopilot.pilot.Pilot` (the lookout, the
+follower's or leader's part in the formation, the helm), which gives the controls and the
+events to announce; a follower in FOLLOW also streams NAMED_VALUE_FLOAT ``SLOT_ERR`` at 1 Hz.
 
 The vessel's clock is simulation time (HIL ``time_usec``) while the simulator runs, wall time
 when no state has come for ``SIM_TIMEOUT_S``; telemetry rates and ``time_boot_ms`` use it.
 The named loops of the task group: ``receive`` (the endpoints' lifetime; their callbacks do
 the work), ``heartbeat``, ``telemetry`` (wall-clock streams while no simulator runs),
 ``failsafe``, ``mission`` (protocol timeouts), ``planner`` (routes planned in a worker thread so
-heartbeats continue) and ``shutdown`` (SIGINT/SIGTERM). Cancellation closes every socket and
+heartbeats continue, on the leader's chart with what its sensor found), the leader's
+``route-<sysid>`` loops and ``shutdown`` (SIGINT/SIGTERM). Cancellation closes every socket and
 flushes the tlog. A bug in a callback is logged with its traceback and stops the process with
 status 1 (never swallowed).
 """
@@ -38,14 +49,16 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot import telemetry
+from autopilot import missionfile, telemetry
 from autopilot.helm import Helm, HelmEvent, PlanRequest
 from autopilot.hil import NavState, SectorScan, decode_hil_state, decode_obstacle_distance, encode_actuators
 from autopilot.link import Address, MavEndpoint, TlogWriter
 from autopilot.mission import Client, Mission, MissionRefusal, MissionServer, home_item, mission_from_json
+from autopilot.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
 from autopilot.modes import Mode, base_mode_flags, mode_name, system_status
 from autopilot.params import PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
 from autopilot.peers import PeerState, PeerTable
+from autopilot.pilot import Pilot
 from autopilot.persist import StateDir, StateFileError
 from autopilot.ports import FleetPorts
 from autopilot.scenario import Scenario
@@ -58,6 +71,14 @@ PLAN_TIMEOUT_S = 300.0
 WALL_TICK_S = 0.05
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming past the pre-arm checks.
 FORCE_ARM_MAGIC = 21196
+#: The leader's route upload to a follower: the mission protocol's timeout and retries (wall s),
+#: then another try this long after a failed one.
+ROUTE_TIMEOUT_S = 1.5
+ROUTE_RETRIES = 5
+ROUTE_RETRY_S = 5.0
+#: Mission-protocol messages (on the peer link: the leader's route).
+MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                              "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_ACK"})
 EXIT_OK = 0
 EXIT_BUG = 1
 
@@ -112,10 +133,25 @@ class VesselProcess:
         self.missions = MissionServer(
             sysid=self.sysid, compid=mavlink.MAV_COMP_ID_AUTOPILOT1, chart=self.chart, mission=mission,
             send=self._reply, announce=self.announce, commit=self._commit_mission, home=self._home_item)
+        self.peers = PeerTable()
+        self.pilot = Pilot.for_vessel(self.scenario, sysid=self.sysid, params=self.params, helm=self.helm,
+                                      peers=self.peers)
+        leader = self.scenario.leader.sysid
+        #: a follower's peer link takes the leader's route (only from the leader's sysid)
+        self.route_server: MissionServer | None = None if self.pilot.follower is None else MissionServer(
+            sysid=self.sysid, compid=mavlink.MAV_COMP_ID_AUTOPILOT1, chart=self.chart, mission=Mission(),
+            send=self._peer_reply, announce=self.announce, commit=self._commit_leader_route, home=self._home_item,
+            accept_from=frozenset({leader}), name="Leader route")
+        #: the leader's route as mission items (home first) and its version, for the followers
+        self.route_followers = tuple(v.sysid for v in self.scenario.followers) if self.pilot.leader else ()
+        self._route_items: tuple[missionfile.MissionItem, ...] = ()
+        self._route_version = 0
+        self._route_sent: dict[int, int] = {f: 0 for f in self.route_followers}
+        self._route_wanted: dict[int, asyncio.Event] = {}
+        self._route_replies: dict[int, asyncio.Queue] = {}
 
         self.nav: NavState | None = None
         self.scan: SectorScan | None = None
-        self.peers = PeerTable()
         self._peer_sysids = frozenset(v.sysid for v in self.scenario.vessels if v.sysid != self.sysid)
         self.invalid_peer_messages = 0
         self._last_time_usec = 0
@@ -191,6 +227,9 @@ class VesselProcess:
                     tg.create_task(self._mission_loop(), name="mission"),
                     tg.create_task(self._planner_loop(), name="planner"),
                 ]
+                for f in self.route_followers:
+                    self._route_wanted[f] = asyncio.Event()
+                    loops.append(tg.create_task(self._route_loop(f), name=f"route-{f}"))
                 tg.create_task(self._shutdown_loop(loops), name="shutdown")
         finally:
             for ep in (self._sim, self._gcs, self._peer):
@@ -255,20 +294,25 @@ class VesselProcess:
     async def _mission_loop(self) -> None:
         while True:
             await asyncio.sleep(WALL_TICK_S)
-            self.missions.tick(time.monotonic())
+            now = time.monotonic()
+            self.missions.tick(now)
+            if self.route_server is not None:
+                self.route_server.tick(now)
 
     async def _planner_loop(self) -> None:
         loop = asyncio.get_running_loop()
         while True:
             request = await self._plan_queue.get()
             self.announce(mavlink.MAV_SEVERITY_INFO,
-                          f"Planning {self.scenario.mission.planner.upper()} route to "
+                          ("Re-planning " if request.purpose == "replan" else "Planning ")
+                          + f"{self.scenario.mission.planner.upper()} route to "
                           + ("home" if request.purpose == "home" else f"{len(request.waypoints_xy_m)} waypoints"))
             started = time.monotonic()
+            chart = self.pilot.planning_chart  # the leader's has what its sensor found
             try:
                 async with asyncio.timeout(PLAN_TIMEOUT_S):
                     route = await loop.run_in_executor(None, functools.partial(
-                        plan_route, self.chart, request, method=self.scenario.mission.planner,
+                        plan_route, chart, request, method=self.scenario.mission.planner,
                         safety_distance_m=self.scenario.mission.safety_distance_m))
             except TimeoutError:
                 self.helm.route_failed(request.generation, f"planner took over {PLAN_TIMEOUT_S:.0f} s")
@@ -280,6 +324,7 @@ class VesselProcess:
                 if self.helm.accept_route(request.generation, route):
                     self.announce(mavlink.MAV_SEVERITY_INFO,
                                   f"Route planned: {len(route)} points in {time.monotonic() - started:.1f} s")
+                    self._send_route(route)
             self._handle_events(self.helm_events())
 
     def helm_events(self) -> tuple[HelmEvent, ...]:
@@ -347,7 +392,7 @@ class VesselProcess:
         if self._fs_sim:
             self._fs_sim = False
             self.announce(mavlink.MAV_SEVERITY_INFO, "Simulator state regained")
-        out = self.helm.step(nav)
+        out = self.pilot.step(nav, self.scan)
         self._throttle = out.throttle
         self._sim.send(encode_actuators(self._sim.mav, time_usec=time_usec, rudder=out.rudder,
                                         throttle=out.throttle, armed=self.helm.armed))
@@ -365,9 +410,21 @@ class VesselProcess:
     # ==========================================================================================
     def _on_peer_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
         """A peer's GLOBAL_POSITION_INT into the peer table (stamped on receipt, vessel clock);
-        from a sysid not in the scenario, or with non-finite fields, it is counted and dropped."""
+        from a sysid not in the scenario, or with non-finite fields, it is counted and dropped.
+        Mission-protocol messages are the leader's route: a follower's route server takes them
+        (and refuses anyone but the leader); the leader's route uploads get the answers."""
         src = msg.get_srcSystem()
-        if msg.get_type() != "GLOBAL_POSITION_INT" or src == self.sysid:
+        mtype = msg.get_type()
+        if src == self.sysid:
+            return
+        if mtype in MISSION_MESSAGES:
+            if self.route_server is not None:
+                self.route_server.handle(msg, Client(addr=addr, sysid=src, compid=msg.get_srcComponent()),
+                                         time.monotonic())
+            elif mtype in UPLOAD_REPLIES and src in self._route_replies:
+                self._route_replies[src].put_nowait(msg)
+            return
+        if mtype != "GLOBAL_POSITION_INT":
             return
         if src not in self._peer_sysids:
             self.invalid_peer_messages += 1
@@ -380,6 +437,77 @@ class VesselProcess:
                                         time_s=self.vessel_time_s))
         except ValueError:
             self.invalid_peer_messages += 1
+
+    def _peer_reply(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        if self._peer is not None:
+            self._peer.send(msg, addr)
+
+    # -- the leader's route to the followers (the mission protocol, the leader the client) --------
+    def _send_route(self, route_xy_m: list[tuple[float, float]]) -> None:
+        """A new route of the leader's: every follower is to get it (home first, then its points)."""
+        if not self.route_followers:
+            return
+        home_lat, home_lon = self.chart.latlon_of(self.helm.home_xy_m)
+        items = [missionfile.MissionItem(seq=0, frame=missionfile.HOME_FRAME, command=mavlink.MAV_CMD_NAV_WAYPOINT,
+                                         lat_deg=home_lat, lon_deg=home_lon, current=True)]
+        for xy in route_xy_m:
+            lat, lon = self.chart.latlon_of(xy)
+            items.append(missionfile.MissionItem(seq=len(items), frame=missionfile.WAYPOINT_FRAME,
+                                                 command=mavlink.MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon))
+        self._route_items = tuple(items)
+        self._route_version += 1
+        for event in self._route_wanted.values():
+            event.set()
+
+    async def _route_loop(self, follower: int) -> None:
+        """Deliver the latest route to one follower (concurrently with the others and with the
+        control loop: every wait is bounded); a failed delivery is tried again after
+        :data:`ROUTE_RETRY_S` unless a newer route comes first."""
+        wanted = self._route_wanted[follower]
+        addr = (self.ports.host, self.ports.vessel_peer(follower))
+        warned_version = 0
+        while True:
+            await wanted.wait()
+            wanted.clear()
+            version, items = self._route_version, self._route_items
+            queue: asyncio.Queue = asyncio.Queue()
+            self._route_replies[follower] = queue
+            try:
+                await upload_items(items, send=lambda msg: self._peer_reply(msg, addr),
+                                   receive=lambda timeout_s: self._next_route_reply(queue, timeout_s),
+                                   target_system=follower, target_component=mavlink.MAV_COMP_ID_AUTOPILOT1,
+                                   timeout_s=ROUTE_TIMEOUT_S, retries=ROUTE_RETRIES)
+            except (TransferRefused, TransferTimeout) as exc:
+                why = (mavlink.enums["MAV_MISSION_RESULT"][exc.result].name if isinstance(exc, TransferRefused)
+                       else "no answer")
+                print(f"vessel {self.sysid}: route {version} not delivered to {follower}: {why}", file=sys.stderr)
+                if warned_version != version:
+                    warned_version = version
+                    self.announce(mavlink.MAV_SEVERITY_WARNING, f"Route not delivered to {follower}: {why}"[:50])
+                if isinstance(exc, TransferTimeout) and not wanted.is_set():
+                    await asyncio.sleep(ROUTE_RETRY_S)
+                    wanted.set()
+            else:
+                self._route_sent[follower] = version
+                print(f"vessel {self.sysid}: route {version} ({len(items) - 1} points) delivered to {follower}",
+                      file=sys.stderr, flush=True)
+            finally:
+                self._route_replies.pop(follower, None)
+
+    async def _next_route_reply(self, queue: asyncio.Queue, timeout_s: float) -> mavlink.MAVLink_message:
+        """The follower's next upload answer addressed to this vessel, within ``timeout_s``."""
+        async with asyncio.timeout(timeout_s):
+            while True:
+                msg = await queue.get()
+                if (msg.target_system in (0, self.sysid)
+                        and msg.target_component in (0, mavlink.MAV_COMP_ID_AUTOPILOT1)
+                        and msg.mission_type == mavlink.MAV_MISSION_TYPE_MISSION):
+                    return msg
+
+    def _commit_leader_route(self, mission: Mission) -> None:
+        """A follower took the leader's route: it is the leader's, not this vessel's mission."""
+        if self.pilot.follower is not None:
+            self.pilot.follower.set_leader_route(mission.waypoints_xy_m)
 
     def _send_peer_state(self, nav: NavState) -> None:
         if self._peer is None:
@@ -449,6 +577,10 @@ class VesselProcess:
             return self._home_position_msg()
         if name == "AUTOPILOT_VERSION":
             return telemetry.autopilot_version(sysid=self.sysid)
+        if name == "SLOT_ERR":
+            error = self.pilot.slot_error_m
+            return None if error is None else telemetry.named_value_float(
+                name=telemetry.SLOT_ERROR_NAME, value=error, time_s=time_s)
         if nav is None:
             return None
         if name == "GLOBAL_POSITION_INT":
@@ -616,6 +748,8 @@ class VesselProcess:
         if reason is not None:
             self.announce(mavlink.MAV_SEVERITY_WARNING, reason)
             return mavlink.MAV_RESULT_DENIED
+        if mode == Mode.FOLLOW and self.pilot.follower is None:
+            self.announce(mavlink.MAV_SEVERITY_NOTICE, "FOLLOW: the leader follows nobody: keeping station")
         self._handle_events(self.helm_events())
         self._send_heartbeat()
         self._send_sim_heartbeat()
@@ -678,7 +812,7 @@ class VesselProcess:
             self.announce(mavlink.MAV_SEVERITY_ERROR, f"PARAM_SET {name}: not saved ({exc.strerror})")
             return
         self.param_overrides, self.params = overrides, new
-        self.helm.set_params(new)
+        self.pilot.set_params(new)
         self.broadcast(self._param_value_msg(name))
         if addr not in self._gcs_destinations():
             self._reply(self._param_value_msg(name), addr)

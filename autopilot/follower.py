@@ -1,0 +1,238 @@
+"""A follower in FOLLOW mode: its slot in the V kept by consensus, the improved APF when
+anything is within the influence distance, and its peers kept at a distance (issue 5 items
+3-6). Synchronous and deterministic, like :mod:`autopilot.helm`: no sockets and no clock of its
+own; the vessel process feeds it each navigation state with what reached it over MAVLink (the
+peer table, the range sensor's view) and hands the set-point it returns to the helm.
+
+Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t``:
+
+1. **The leader** (:class:`LeaderEstimate`): from its peer entry when fresh (dead-reckoned from
+   its receipt to ``t``), its course over ground (heading below 0.05 m/s: the slots' rule) and
+   its rate of turn estimated from successive reports (:class:`autopilot.formation.TurnRateEstimate`);
+   when it is stale, its last known state propagated along its route
+   (:func:`autopilot.formation.propagate_along_route`), else straight on at its last velocity.
+2. **The law** (:func:`autopilot.formation.choose_formation_source`): consensus over the fresh
+   vessels it ``listens_to``; the leader alone; the leader dead-reckoned along its route; or
+   nothing (hold). Every change is announced once (a :class:`FollowEvent`).
+3. **The slot** eta_i (:func:`autopilot.formation.slot_offset_xy_m`) rotated with the leader's
+   course, and its rate eta_i' (:func:`autopilot.formation.slot_velocity_xy_mps`).
+4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus_velocity_mps`):
+   ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
+5. **Avoidance** (paper sec. IV, :func:`autopilot.avoidance.step_avoidance`) with the slot as
+   goal and ``v_L + eta_i'`` as the goal's velocity, over what the lookout shows: while it
+   avoids, its command replaces the consensus one.
+6. **Peers** (:func:`autopilot.avoidance.peer_repulsion`): the fresh peers, dead-reckoned to
+   ``t``, closer than ``PEER_SAFE_DIST`` push it away; the sum is bounded by ``FORM_SPD_MAX``.
+7. **Set-point**: the velocity as course (over ground) and speed for the helm's controllers
+   (:func:`autopilot.formation.velocity_to_setpoints`).
+
+Local frame x east, y north, metres; velocities (east, north) m/s; angles radians clockwise
+from north. Parameters are the vessel's (``autopilot.params``), turned into the laws' frozen
+dataclasses with their ``from_params``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot.avoidance import (
+    ApfParams, AvoidanceEntered, AvoidanceEvent, AvoidanceState, PeerRepulsionParams, peer_repulsion, step_avoidance,
+)
+from autopilot.formation import (
+    FormationChoice, FormationGains, FormationSource, TurnRateEstimate, choose_formation_source,
+    consensus_velocity_mps, course_over_ground_rad, propagate_along_route, saturate_velocity_mps,
+    slot_offset_xy_m, slot_tracking_velocity_mps, slot_velocity_xy_mps, velocity_to_setpoints,
+)
+from autopilot.geo import wrap_pi
+from autopilot.hil import NavState
+from autopilot.lookout import Obstacles
+from autopilot.modes import Setpoint
+from autopilot.params import Params
+from autopilot.peers import PeerState, PeerTable
+
+Point = tuple[float, float]
+#: MAV_SEVERITY_NOTICE / INFO / WARNING
+NOTICE, INFO, WARNING = 5, 6, 4
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class LeaderEstimate:
+    """The leader now as a follower knows it: position (local m), velocity over ground (m/s),
+    course over ground (rad), rate of turn (rad/s, clockwise positive); ``fresh`` when from
+    its own report within the peer timeout."""
+
+    xy_m: np.ndarray
+    velocity_xy_mps: np.ndarray
+    course_rad: float
+    turn_rate_radps: float
+    fresh: bool
+
+
+@dataclass(frozen=True, kw_only=True)
+class FollowEvent:
+    """A STATUSTEXT to send: its ``text`` (at most 50 characters) and MAV_SEVERITY."""
+
+    text: str
+    severity: int = INFO
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FollowOutput:
+    """What one step gives: the helm's ``setpoint`` (None: nothing to follow, keep station),
+    the commanded velocity (m/s), the slot error (m; None without a leader estimate), which law
+    was used, whether it is avoiding, and the events of this step."""
+
+    setpoint: Setpoint | None
+    velocity_xy_mps: np.ndarray | None
+    slot_error_m: float | None
+    source: FormationSource
+    avoiding: bool
+    events: tuple[FollowEvent, ...] = ()
+
+
+def _event_of(e: AvoidanceEvent) -> FollowEvent:
+    return FollowEvent(text=e.text, severity=NOTICE if isinstance(e, AvoidanceEntered) else INFO)
+
+
+@dataclass(kw_only=True)
+class Follower:
+    """One follower's formation state: the leader's route and turn-rate estimate, the
+    avoidance episode, the law announced last. Build with the scenario's graph and slots."""
+
+    sysid: int
+    leader_sysid: int
+    #: the vessels this one listens to (its row of the paper's eq. 19)
+    listens_to: tuple[int, ...]
+    #: every follower's slot (forward_m, starboard_m) in the leader's frame
+    slots_fwd_stbd_m: Mapping[int, tuple[float, float]]
+    params: Params
+    #: the leader's route as it last sent it (local metres), for dead reckoning
+    leader_route_xy_m: tuple[Point, ...] = ()
+    avoidance: AvoidanceState = field(default_factory=AvoidanceState)
+    _gains: FormationGains = field(init=False)
+    _apf: ApfParams = field(init=False)
+    _peer: PeerRepulsionParams = field(init=False)
+    _turn: TurnRateEstimate = field(default_factory=TurnRateEstimate)
+    _last_leader: PeerState | None = None
+    _announced: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.sysid not in self.slots_fwd_stbd_m:
+            raise ValueError(f"follower {self.sysid} has no slot")
+        self.set_params(self.params)
+
+    def set_params(self, params: Params) -> None:
+        """Put new parameter values in force (they are valid: ``Params`` checked them)."""
+        self.params = params
+        self._gains = FormationGains.from_params(params)
+        self._apf = ApfParams.from_params(params)
+        self._peer = PeerRepulsionParams.from_params(params)
+
+    def set_leader_route(self, route_xy_m: Sequence[Point]) -> None:
+        """The route the leader sent (its planned waypoints, its position when it planned first)."""
+        self.leader_route_xy_m = tuple((float(x), float(y)) for x, y in route_xy_m)
+
+    def leader_estimate(self, now_s: float, fresh: Mapping[int, PeerState]) -> LeaderEstimate | None:
+        """The leader at ``now_s`` (step 1 of the module's list); None if never heard."""
+        held = fresh.get(self.leader_sysid)
+        if held is not None:
+            if self._last_leader is None or held.time_s > self._last_leader.time_s:
+                self._turn = self._turn.update(
+                    course_rad=course_over_ground_rad(held.velocity_xy_mps, held.heading_rad),
+                    speed_mps=held.speed_mps, time_s=held.time_s, time_constant_s=self.params["FORM_TURN_TAU"])
+                self._last_leader = held
+            age_s = max(0.0, now_s - held.time_s)
+            rate = self._turn.rate_radps
+            course = course_over_ground_rad(held.velocity_xy_mps, held.heading_rad) + rate * age_s
+            speed = held.speed_mps
+            velocity = np.array([speed * math.sin(course), speed * math.cos(course)]) if speed > 0.0 \
+                else np.zeros(2)
+            return LeaderEstimate(xy_m=held.predicted_xy_m(now_s), velocity_xy_mps=velocity,
+                                  course_rad=wrap_pi(course), turn_rate_radps=rate, fresh=True)
+        last = self._last_leader
+        if last is None:
+            return None
+        elapsed_s = max(0.0, now_s - last.time_s)
+        last_course = course_over_ground_rad(last.velocity_xy_mps, last.heading_rad)
+        if len(self.leader_route_xy_m) >= 2:
+            xy, velocity = propagate_along_route(last_xy_m=last.xy_m, elapsed_s=elapsed_s,
+                                                 speed_mps=last.speed_mps, route_xy_m=self.leader_route_xy_m)
+        else:
+            xy, velocity = last.predicted_xy_m(now_s), np.asarray(last.velocity_xy_mps, dtype=float)
+        return LeaderEstimate(xy_m=xy, velocity_xy_mps=velocity,
+                              course_rad=course_over_ground_rad(velocity, last_course), turn_rate_radps=0.0,
+                              fresh=False)
+
+    def step(self, *, nav: NavState, peers: PeerTable, obstacles: Obstacles) -> FollowOutput:
+        """The set-point for this navigation state (see the module's list)."""
+        now = nav.time_s
+        fresh = {s: p for s, p in peers.fresh(now, self.params["PEER_TIMEOUT_S"]).items() if s != self.sysid}
+        leader = self.leader_estimate(now, fresh)
+        choice = choose_formation_source(listens_to=self.listens_to, fresh_sysids=fresh,
+                                         leader_sysid=self.leader_sysid,
+                                         leader_last_known=self._last_leader is not None,
+                                         route_known=len(self.leader_route_xy_m) >= 2)
+        if leader is None and choice.source != FormationSource.NONE:
+            choice = FormationChoice(source=FormationSource.NONE, neighbours=(),
+                                     reason="leader never heard: holding")
+        events = self._announce(choice)
+        if leader is None or choice.source == FormationSource.NONE:
+            return FollowOutput(setpoint=None, velocity_xy_mps=None, slot_error_m=None, source=choice.source,
+                                avoiding=False, events=events)
+
+        own = np.array(nav.xy_m)
+        slot = self.slots_fwd_stbd_m[self.sysid]
+        eta = slot_offset_xy_m(slot, leader.course_rad)
+        eta_rate = slot_velocity_xy_mps(slot, leader.course_rad, leader.turn_rate_radps)
+        goal = leader.xy_m + eta
+        gains = self._gains
+        if choice.source == FormationSource.CONSENSUS:
+            neighbours_xy = [leader.xy_m if j == self.leader_sysid else fresh[j].predicted_xy_m(now)
+                             for j in choice.neighbours]
+            neighbours_eta = [np.zeros(2) if j == self.leader_sysid
+                              else slot_offset_xy_m(self.slots_fwd_stbd_m[j], leader.course_rad)
+                              for j in choice.neighbours]
+            velocity = consensus_velocity_mps(
+                own_xy_m=own, own_slot_xy_m=eta, neighbours_xy_m=neighbours_xy, neighbours_slot_xy_m=neighbours_eta,
+                leader_velocity_xy_mps=leader.velocity_xy_mps, own_slot_velocity_xy_mps=eta_rate,
+                gain_per_s=gains.consensus_gain_per_s, max_speed_mps=gains.max_speed_mps)
+        else:  # LEADER_ONLY or ROUTE_DEAD_RECKONING: the leader is the only neighbour
+            velocity = slot_tracking_velocity_mps(
+                own_xy_m=own, own_slot_xy_m=eta, leader_xy_m=leader.xy_m,
+                leader_velocity_xy_mps=leader.velocity_xy_mps, own_slot_velocity_xy_mps=eta_rate,
+                gain_per_s=gains.consensus_gain_per_s, max_speed_mps=gains.max_speed_mps)
+
+        self.avoidance, command, avoid_events = step_avoidance(
+            self.avoidance, t_s=now, pos_xy_m=own, vel_xy_mps=nav.vel_xy_mps, goal_xy_m=goal,
+            obstacles_xy_m=obstacles.xy_m, obstacle_radii_m=obstacles.radii_m, params=self._apf,
+            goal_velocity_xy_mps=leader.velocity_xy_mps + eta_rate)
+        if command is not None:
+            velocity = command.velocity_xy_mps
+        events += tuple(_event_of(e) for e in avoid_events)
+
+        if fresh:
+            velocity = velocity + peer_repulsion(own, [p.predicted_xy_m(now) for p in fresh.values()],
+                                                 params=self._peer)
+        velocity = saturate_velocity_mps(velocity, gains.max_speed_mps)
+        course, speed = velocity_to_setpoints(velocity, fallback_course_rad=nav.course_rad,
+                                              still_below_mps=gains.still_below_mps)
+        return FollowOutput(setpoint=Setpoint(course_rad=course, speed_mps=speed), velocity_xy_mps=velocity,
+                            slot_error_m=float(np.hypot(*(own - goal))), source=choice.source,
+                            avoiding=command is not None, events=events)
+
+    def _announce(self, choice: FormationChoice) -> tuple[FollowEvent, ...]:
+        """The law in use, once per change of its reason."""
+        if choice.reason == self._announced:
+            return ()
+        self._announced = choice.reason
+        severity = INFO if choice.source == FormationSource.CONSENSUS else (
+            WARNING if choice.source == FormationSource.NONE else NOTICE)
+        return (FollowEvent(text=f"FOLLOW: {choice.reason}", severity=severity),)
+
+    def restart(self) -> None:
+        """FOLLOW was (re)entered: the law is announced again; an avoidance episode goes on."""
+        self._announced = None

@@ -1,0 +1,138 @@
+"""The formation's leader, beyond flying its route (issue 5 items 7 and 8): what its own sensor
+finds goes on its chart, and an obstacle that threatens the route makes it re-plan; and its
+pace eases while the followers are far from their slots. Synchronous and deterministic (no
+sockets, no clock): the vessel process calls it each navigation state in AUTO and carries out
+what it asks (re-plan on :attr:`Leader.chart`, send the new route to the followers).
+
+**Found obstacles** (:meth:`Leader.look`): the range sensor's returns, the peers already taken
+out (:mod:`autopilot.lookout`), are grouped into objects (:func:`autopilot.lookout.sensed_objects`:
+a disc behind the nearest return with half the returns' extent as radius). An object not
+already on the chart is marked as land, a disc of its radius plus ``RPL_MARGIN``
+(:meth:`autopilot.chart.Chart.with_land_discs`), never reaching the leader itself; if the rest
+of the route (from the leader's position on) passes within ``RPL_DIST`` of its edge, the leader
+re-plans from where it is around everything marked so far (``RPL_DIST = 0``: never). The paper
+leaves the leader's own obstacles open (sec. V.B); the default ``RPL_DIST`` is the influence
+distance, so the leader re-plans for what would make its followers avoid.
+
+**Pace** (:meth:`Leader.cruise_speed_mps`): ``CRUISE_SPEED`` times
+:func:`autopilot.formation.leader_pace_factor` of the fresh followers' slot errors (their
+positions from the peer table against their slots about the leader), with ``FORM_PACE`` per
+km beyond the formation's tolerance, never below ``FORM_PACE_MIN`` of the cruise speed.
+
+Local frame x east, y north, metres.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot.chart import Chart
+from autopilot.formation import leader_pace_factor, slot_offset_xy_m
+from autopilot.hil import NavState
+from autopilot.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, sensed_objects
+from autopilot.params import Params
+from autopilot.peers import PeerTable
+
+Point = tuple[float, float]
+#: While a re-plan is under way the leader keeps its route at this fraction of its speed.
+REPLAN_SPEED_FRACTION = 0.5
+
+
+@dataclass(frozen=True, kw_only=True)
+class MarkedObstacle:
+    """An obstacle put on the leader's chart: a disc of land (local metres), found at ``t_s``;
+    ``threat`` if it made the leader re-plan."""
+
+    centre_xy_m: Point
+    radius_m: float
+    t_s: float
+    threat: bool
+
+    @property
+    def text(self) -> str:
+        """The STATUSTEXT (agreed format, ``autopilot.report.parse_event_text``): a re-plan
+        ``REPLAN x=<x_m> y=<y_m> r=<m> t=<s>``; an obstacle marked without one ``OBST ...``."""
+        word = "REPLAN" if self.threat else "OBST"
+        return (f"{word} x={self.centre_xy_m[0]:.1f} y={self.centre_xy_m[1]:.1f} r={self.radius_m:.0f} "
+                f"t={self.t_s:.1f}")
+
+
+def distance_to_polyline_m(point_xy_m: Point, polyline_xy_m: Sequence[Point]) -> float:
+    """Least distance from a point to a polyline (local metres); inf for no vertex."""
+    pts = np.asarray(polyline_xy_m, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return math.inf
+    p = np.asarray(point_xy_m, dtype=float)
+    if len(pts) == 1:
+        return float(np.hypot(*(p - pts[0])))
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    length2 = (ab * ab).sum(axis=1)
+    u = np.clip(((p - a) * ab).sum(axis=1) / np.where(length2 > 0.0, length2, 1.0), 0.0, 1.0)
+    feet = a + u[:, None] * ab
+    return float(np.hypot(*(feet - p).T).min())
+
+
+@dataclass(kw_only=True)
+class Leader:
+    """The leader's chart (as its sensor has grown it) and what it marked on it."""
+
+    chart: Chart
+    #: every follower's slot (forward_m, starboard_m) in the leader's frame
+    slots_fwd_stbd_m: Mapping[int, tuple[float, float]]
+    #: the formation's tolerance, m: errors within it do not slow the leader
+    tolerance_m: float
+    params: Params
+    marked: list[MarkedObstacle] = field(default_factory=list)
+
+    def set_params(self, params: Params) -> None:
+        self.params = params
+
+    def cruise_speed_mps(self, *, nav: NavState, peers: PeerTable) -> float:
+        """The speed to sail the route at now (the pace; see the module's docstring), m/s."""
+        p = self.params
+        cruise = p["CRUISE_SPEED"]
+        if p["FORM_PACE"] <= 0.0:
+            return cruise
+        fresh = peers.fresh(nav.time_s, p["PEER_TIMEOUT_S"])
+        own = np.asarray(nav.xy_m, dtype=float)
+        errors = [float(np.hypot(*(state.predicted_xy_m(nav.time_s) - own
+                                   - slot_offset_xy_m(self.slots_fwd_stbd_m[s], nav.course_rad))))
+                  for s, state in fresh.items() if s in self.slots_fwd_stbd_m]
+        factor = leader_pace_factor(slot_errors_m=errors, pace_per_m=p["FORM_PACE"] / 1000.0,
+                                    min_factor=p["FORM_PACE_MIN"], tolerance_m=self.tolerance_m)
+        return cruise * factor
+
+    def look(self, *, nav: NavState, obstacles: Obstacles, route_xy_m: Sequence[Point] | None,
+             segment_index: int) -> tuple[MarkedObstacle, ...]:
+        """Mark on :attr:`chart` every object the sensor shows that is not on it yet; returns
+        the new marks (a ``threat`` one asks for a re-plan: the route ahead, from the
+        leader's position through vertex ``segment_index + 1`` on, passes within ``RPL_DIST``
+        of its edge)."""
+        if len(obstacles.returns_xy_m) == 0:
+            return ()
+        new = [o for o in sensed_objects(obstacles.returns_xy_m, own_xy_m=nav.xy_m) if not self._known(o)]
+        if not new:
+            return ()
+        within_m = self.params["RPL_DIST"]
+        ahead = [nav.xy_m] + list(route_xy_m[segment_index + 1:]) if route_xy_m else []
+        marks = []
+        for o in new:
+            distance_m = math.dist(o.centre_xy_m, nav.xy_m)
+            # never as far as the leader itself (the planner starts from where it is)
+            radius = min(o.radius_m + self.params["RPL_MARGIN"], distance_m - 2.0 * self.chart.cell_m)
+            radius = max(radius, o.radius_m)
+            threat = within_m > 0.0 and bool(ahead) and (
+                distance_to_polyline_m(o.centre_xy_m, ahead) - o.radius_m <= within_m)
+            marks.append(MarkedObstacle(centre_xy_m=o.centre_xy_m, radius_m=radius, t_s=nav.time_s, threat=threat))
+        self.chart = self.chart.with_land_discs(np.array([m.centre_xy_m for m in marks]),
+                                                np.array([m.radius_m for m in marks]))
+        self.marked.extend(marks)
+        return tuple(marks)
+
+    def _known(self, o: SensedObject) -> bool:
+        return any(math.dist(o.nearest_xy_m, m.centre_xy_m) <= m.radius_m + CLUSTER_LINK_M for m in self.marked)

@@ -1,0 +1,113 @@
+"""The pilot: one vessel's decisions per navigation state, put together from its parts (issue 5):
+the lookout (:mod:`autopilot.lookout`: the sensor's view without the peers, the chart's land),
+its part in the formation (:mod:`autopilot.follower` for a follower in FOLLOW,
+:mod:`autopilot.leader` for the leader in AUTO: found obstacles, re-planning, pace) and the
+helm (:mod:`autopilot.helm`: modes, mission, controllers). Synchronous and deterministic: no
+sockets, no clock of its own, so the same object flies a vessel process
+(:mod:`autopilot.vessel`) and an in-process closed loop with the simulator's models (tests).
+
+Per navigation state (:meth:`Pilot.step`):
+
+1. the lookout's view at the state's time, the fresh peers dead-reckoned to it taken out;
+2. a follower in FOLLOW: :meth:`Follower.step` gives the helm its set-point (None: keep station),
+   its slot error (:attr:`Pilot.slot_error_m`, for NAMED_VALUE_FLOAT ``SLOT_ERR``) and events;
+3. the leader in AUTO on a route: :meth:`Leader.look` marks what its sensor found on its chart
+   (:attr:`Pilot.planning_chart`); a threat to the route asks the helm to re-plan
+   (:meth:`Helm.request_replan`), the old route kept at half speed meanwhile; otherwise its pace
+   (:meth:`Leader.cruise_speed_mps`);
+4. the helm's rudder and throttle, its events and the formation's as STATUSTEXT events.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from autopilot.chart import Chart
+from autopilot.follower import Follower
+from autopilot.formation import formation_slots_fwd_stbd_m
+from autopilot.helm import Helm, HelmEvent, HelmOutput
+from autopilot.hil import NavState, SectorScan
+from autopilot.leader import REPLAN_SPEED_FRACTION, Leader
+from autopilot.lookout import Lookout
+from autopilot.modes import Mode
+from autopilot.params import Params
+from autopilot.peers import PeerTable
+from autopilot.scenario import Scenario
+
+
+@dataclass(kw_only=True)
+class Pilot:
+    """One vessel's helm and formation role. Build with :meth:`for_vessel`."""
+
+    sysid: int
+    helm: Helm
+    lookout: Lookout
+    peers: PeerTable
+    follower: Follower | None = None
+    leader: Leader | None = None
+    #: the follower's latest slot error, m (None: not following, or no leader estimate)
+    slot_error_m: float | None = None
+    _was_following: bool = field(default=False)
+
+    @classmethod
+    def for_vessel(cls, scenario: Scenario, *, sysid: int, params: Params, helm: Helm,
+                   peers: PeerTable | None = None) -> "Pilot":
+        """The pilot of vessel ``sysid`` of the scenario (a follower or the leader)."""
+        slots = formation_slots_fwd_stbd_m(scenario.formation, [v.sysid for v in scenario.followers])
+        leader_sysid = scenario.leader.sysid
+        lookout = Lookout(chart=scenario.chart, range_m=scenario.sensing.range_m, peer_mask_m=params["PEER_MASK_M"])
+        follower = leader = None
+        if sysid == leader_sysid:
+            leader = Leader(chart=scenario.chart, slots_fwd_stbd_m=slots, tolerance_m=scenario.formation.tolerance_m,
+                            params=params)
+        else:
+            follower = Follower(sysid=sysid, leader_sysid=leader_sysid,
+                                listens_to=tuple(scenario.formation.listens_to.get(sysid, (leader_sysid,))),
+                                slots_fwd_stbd_m=slots, params=params)
+        return cls(sysid=sysid, helm=helm, lookout=lookout, peers=peers if peers is not None else PeerTable(),
+                   follower=follower, leader=leader)
+
+    @property
+    def planning_chart(self) -> Chart:
+        """The chart routes are planned on: the leader's has the obstacles it found."""
+        return self.leader.chart if self.leader is not None else self.lookout.chart
+
+    def set_params(self, params: Params) -> None:
+        self.helm.set_params(params)
+        self.lookout.peer_mask_m = params["PEER_MASK_M"]
+        for part in (self.follower, self.leader):
+            if part is not None:
+                part.set_params(params)
+
+    def step(self, nav: NavState, scan: SectorScan | None) -> HelmOutput:
+        """Rudder, throttle and events for this navigation state (see the module's list)."""
+        params = self.helm.params
+        mode = self.helm.mode
+        fresh = self.peers.fresh(nav.time_s, params["PEER_TIMEOUT_S"])
+        events: list[HelmEvent] = []
+        follow = cruise = None
+        following = self.follower is not None and mode == Mode.FOLLOW
+        if following and not self._was_following:
+            self.follower.restart()
+        self._was_following = following
+        leading = self.leader is not None and mode == Mode.AUTO and self.helm.route_xy_m is not None
+        self.slot_error_m = None
+        if following or leading:
+            obstacles = self.lookout.view(scan, time_s=nav.time_s, own_xy_m=nav.xy_m, heading_rad=nav.heading_rad,
+                                          peers_xy_m=[p.predicted_xy_m(nav.time_s) for p in fresh.values()])
+            if following:
+                out = self.follower.step(nav=nav, peers=self.peers, obstacles=obstacles)
+                follow, self.slot_error_m = out.setpoint, out.slot_error_m
+                events += [HelmEvent(kind="text", text=e.text, severity=e.severity) for e in out.events]
+            else:
+                if not self.helm.planning:
+                    marks = self.leader.look(nav=nav, obstacles=obstacles, route_xy_m=self.helm.route_xy_m,
+                                             segment_index=self.helm.segment_index)
+                    events += [HelmEvent(kind="text", text=m.text, severity=5) for m in marks]
+                    if any(m.threat for m in marks):
+                        self.helm.request_replan()
+                cruise = self.leader.cruise_speed_mps(nav=nav, peers=self.peers)
+                if self.helm.planning:
+                    cruise = min(cruise, REPLAN_SPEED_FRACTION * params["CRUISE_SPEED"])
+        out = self.helm.step(nav, follow=follow, cruise_speed_mps=cruise)
+        return HelmOutput(rudder=out.rudder, throttle=out.throttle, events=tuple(events) + out.events)
