@@ -8,6 +8,8 @@ peer port 15000 + sysid (peers are the other vessels of the formation).
 
 from __future__ import annotations
 
+import random
+import socket
 from dataclasses import dataclass
 
 HOST = "127.0.0.1"
@@ -41,3 +43,34 @@ class FleetPorts:
     def vessel_peer(self, sysid: int) -> int:
         """The vessel's peer port: other vessels send their state here."""
         return VESSEL_PEER_PORT_BASE + self.port_base + sysid
+
+
+def ports_free(ports: FleetPorts, *, sysids: range = range(1, 61)) -> bool:
+    """Whether every port of ``ports`` (ground-station output, simulator, and each of ``sysids``'
+    ground-station and peer ports) can be bound on loopback now."""
+    wanted = [ports.gcs_output, ports.sim_hil] + [ports.vessel_gcs(s) for s in sysids]
+    wanted += [ports.vessel_peer(s) for s in sysids]
+    socks: list[socket.socket] = []
+    try:
+        for port in wanted:
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(sock)
+            sock.bind((ports.host, port))
+        return True
+    except OSError:
+        return False
+    finally:
+        for sock in socks:
+            sock.close()
+
+
+def free_fleet_ports(*, sysids: range = range(1, 61), attempts: int = 200) -> FleetPorts:
+    """A ``FleetPorts`` at a random base (a multiple of 100 in 10 000-40 000, so every port stays
+    below 55 300) whose ports are all free now; random so that fleets started at the same time by
+    different programs rarely pick the same base. Raises ``RuntimeError`` if none is found."""
+    rng = random.Random()
+    for _ in range(attempts):
+        ports = FleetPorts(port_base=rng.randrange(10_000, 40_000, 100))
+        if ports_free(ports, sysids=sysids):
+            return ports
+    raise RuntimeError("no free range of UDP ports on loopback")

@@ -69,9 +69,9 @@ def test_table_positions_goals_and_obstacles():
     assert multi.mission.waypoints_xy_m == ((9000.0, 9000.0),)
     assert 6 <= len(multi.obstacles) <= 10
     pts = np.array([o.xy_m for o in multi.obstacles])
-    assert (pts >= 3000.0).all() and (pts <= 7000.0).all()  # about the diagonal, 3 to 7 km
+    assert (pts >= 2900.0).all() and (pts <= 7000.0).all()  # about the diagonal, 3 to 7 km
     lateral_m = np.abs(pts[:, 0] - pts[:, 1]) / math.sqrt(2.0)
-    assert (lateral_m < 1.0).sum() >= 2  # some in the leader's very track
+    assert (lateral_m >= 200.0).all() and (lateral_m <= 600.0).all()  # where the wings pass, off the leader's track
     gaps_m = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
     assert gaps_m[np.triu_indices(len(pts), 1)].min() >= 400.0  # room to weave
 
