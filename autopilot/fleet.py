@@ -48,6 +48,11 @@ STOP_GRACE_S = 10.0
 WATCH_PERIOD_S = 0.2
 #: Added to the scenario's time limit for the default wall-clock timeout of a run, wall s.
 WALL_TIMEOUT_MARGIN_S = 120.0
+#: The launcher's ground station reads the fleet's telemetry at most this often, wall s: at
+#: ``--speedup max`` the vessels stream a few thousand datagrams a second, and a wake for each
+#: costs a core's switch to this process (a message is at most this late, well inside every
+#: timeout of the ground station: 1.5 s and more).
+GCS_WAKE_INTERVAL_S = 0.02
 
 
 class FleetError(Exception):
@@ -329,7 +334,7 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
     vessel_addrs = {v.sysid: (ports.host, ports.vessel_gcs(v.sysid)) for v in scenario.vessels}
     try:
         gcs = await GroundStation.open(local_addr=(ports.host, ports.gcs_output), vessel_addrs=vessel_addrs,
-                                       tlog_dir=out_dir, on_event=recorder)
+                                       tlog_dir=out_dir, on_event=recorder, wake_interval_s=GCS_WAKE_INTERVAL_S)
     except OSError as exc:
         recorder.close()
         raise FleetError(f"cannot listen on the ground-station port {ports.host}:{ports.gcs_output} "

@@ -202,14 +202,20 @@ class GroundStation:
         tlog_dir: Path | None = None,
         on_event: Callable[[StatusEvent], None] | None = None,
         params: GcsParams = GcsParams(),
+        wake_interval_s: float = 0.0,
     ) -> "GroundStation":
         """Bind ``local_addr`` (``udpin:``; an ephemeral loopback port if None) and, for
         ``udpout:``, send to ``remote_addr``. ``vessel_addrs`` fixes where commands to a sysid
         go; ``tlog_dir`` gets ``vessel-<sysid>.tlog`` per vessel; ``on_event`` is called with
-        every STATUSTEXT as it arrives. Raises OSError if the port cannot be bound."""
+        every STATUSTEXT as it arrives. ``wake_interval_s`` > 0 reads the vessels' traffic in
+        batches, at most one wake of this process per interval (wall s;
+        :meth:`autopilot.link.MavEndpoint.open`): for a fleet stepping many times faster than
+        real time, whose telemetry would otherwise wake the ground station thousands of times a
+        second. Raises OSError if the port cannot be bound."""
         gcs = cls(params=params, vessel_addrs=vessel_addrs or {}, tlog_dir=tlog_dir, on_event=on_event)
         gcs.link = await MavEndpoint.open(sysid=params.sysid, compid=params.compid, local_addr=local_addr,
-                                          remote_addr=remote_addr, on_message=gcs._handle, name="gcs")
+                                          remote_addr=remote_addr, on_message=gcs._handle, name="gcs",
+                                          wake_interval_s=wake_interval_s)
         return gcs
 
     async def close(self) -> None:

@@ -7,6 +7,16 @@ A datagram that is not valid MAVLink is counted and dropped, never raised. UDP k
 boundaries, so the parser is reset after every datagram: a truncated frame cannot poison the
 next one.
 
+Receiving: each wake of the event loop reads every datagram queued on the socket (up to
+:data:`MAX_DATAGRAMS_PER_WAKE`), in order, so a burst costs one loop iteration rather than one
+per datagram. An endpoint opened with ``wake_interval_s`` > 0 is woken at most once per that
+interval (after a wake it stops listening for the interval, then reads what queued meanwhile
+in one go): for a receiver that needs no datagram the moment it comes, such as a ground
+station's display, which would otherwise wake, and make the machine switch to it, for every
+telemetry message; a datagram after a quiet interval is still read at once. With
+``wake_interval_s=math.inf`` the endpoint is never woken: its owner pulls with
+:meth:`MavEndpoint.read_pending` when it wants the news (e.g. just before a control step).
+
 Sending encodes with the endpoint's own sysid/compid and sequence number (MAVLink 2, common
 dialect). An optional :class:`TlogWriter` records every message in and out in the ``.tlog``
 format that pymavlink's ``mavlogdump.py``, MAVExplorer and QGroundControl read: an 8-byte
@@ -16,6 +26,8 @@ big-endian timestamp in microseconds since the Unix epoch, then the raw frame.
 from __future__ import annotations
 
 import asyncio
+import math
+import socket
 import struct
 import time
 from collections.abc import Callable
@@ -29,6 +41,13 @@ Address = tuple[str, int]
 MessageHandler = Callable[[mavlink.MAVLink_message, Address], None]
 
 _HEADER_LEN_V1 = 6
+#: The most datagrams one wake reads from the socket before the event loop runs other work.
+MAX_DATAGRAMS_PER_WAKE = 256
+#: The largest UDP datagram read (the largest a UDP/IPv4 socket can receive).
+MAX_DATAGRAM_BYTES = 65_535
+#: Receive buffer asked for by an endpoint woken at intervals, which must hold an interval's
+#: traffic (the kernel caps it at net.core.rmem_max), bytes.
+PACED_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 
 
 class TlogWriter:
@@ -66,12 +85,15 @@ class LinkStats:
     send_errors: int = 0
     by_type_in: dict[str, int] = field(default_factory=dict)
     bytes_in: int = 0
+    #: times the event loop woke this endpoint for incoming datagrams (each wake reads them all)
+    wakes: int = 0
     datagrams_out: int = 0
     bytes_out: int = 0
 
     def as_dict(self) -> dict[str, int | dict[str, int]]:
         """The counters as plain JSON-able values (``by_type_in`` sorted by type)."""
-        return {"datagrams_in": self.datagrams_in, "bytes_in": self.bytes_in, "messages_in": self.messages_in,
+        return {"datagrams_in": self.datagrams_in, "bytes_in": self.bytes_in, "wakes": self.wakes,
+                "messages_in": self.messages_in,
                 "invalid_datagrams": self.invalid_datagrams, "datagrams_out": self.datagrams_out,
                 "bytes_out": self.bytes_out, "messages_out": self.messages_out, "send_errors": self.send_errors,
                 "by_type_in": dict(sorted(self.by_type_in.items()))}
@@ -83,7 +105,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
     ``on_message(msg, addr)`` is called in the event loop for each decoded message. A handler
     that raises is a bug in this program, not bad input: the exception goes to the event loop's
     exception handler (logged with its traceback; a process may install one that shuts down),
-    never silently swallowed.
+    never silently swallowed (the datagrams after it stay queued for the next wake).
     """
 
     def __init__(
@@ -95,6 +117,8 @@ class MavEndpoint(asyncio.DatagramProtocol):
         default_remote: Address | None,
         tlog: TlogWriter | None,
         name: str,
+        sock: socket.socket | None = None,
+        wake_interval_s: float = 0.0,
     ) -> None:
         self.name = name
         self.sysid = sysid
@@ -105,6 +129,9 @@ class MavEndpoint(asyncio.DatagramProtocol):
         self._on_message = on_message
         self._tlog = tlog
         self._transport: asyncio.DatagramTransport | None = None
+        self._sock = sock
+        self._wake_interval_s = wake_interval_s
+        self._resume_handle: asyncio.TimerHandle | None = None
         self._closed = asyncio.get_running_loop().create_future()
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
@@ -121,17 +148,36 @@ class MavEndpoint(asyncio.DatagramProtocol):
         on_message: MessageHandler | None = None,
         tlog: TlogWriter | None = None,
         name: str = "link",
+        wake_interval_s: float = 0.0,
     ) -> "MavEndpoint":
         """Bind ``local_addr`` (or an ephemeral loopback port) and return the endpoint.
 
         ``remote_addr`` is where :meth:`send` goes when no address is given; without it, a
-        reply goes to whoever sent last."""
-        loop = asyncio.get_running_loop()
-        _, protocol = await loop.create_datagram_endpoint(
-            lambda: cls(sysid=sysid, compid=compid, on_message=on_message,
-                        default_remote=remote_addr, tlog=tlog, name=name),
-            local_addr=local_addr or ("127.0.0.1", 0),
-        )
+        reply goes to whoever sent last. ``wake_interval_s`` (wall s, >= 0, ``math.inf`` for
+        never): the shortest time between two wakes of this endpoint by incoming datagrams (see
+        the module's docstring); 0, the default, reads each datagram as it comes. Raises
+        OSError if the address cannot be bound, ValueError for a bad ``wake_interval_s``."""
+        if not wake_interval_s >= 0.0:
+            raise ValueError(f"wake_interval_s must be >= 0 s (or math.inf), got {wake_interval_s!r}")
+        host, port = local_addr or ("127.0.0.1", 0)
+        family, _, _, _, sockaddr = socket.getaddrinfo(host, port, 0, socket.SOCK_DGRAM, 0, socket.AI_PASSIVE)[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            if wake_interval_s > 0.0:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, PACED_RECEIVE_BUFFER_BYTES)
+            sock.bind(sockaddr)
+            loop = asyncio.get_running_loop()
+            _, protocol = await loop.create_datagram_endpoint(
+                lambda: cls(sysid=sysid, compid=compid, on_message=on_message, default_remote=remote_addr,
+                            tlog=tlog, name=name, sock=sock, wake_interval_s=wake_interval_s),
+                sock=sock,
+            )
+        except BaseException:
+            sock.close()
+            raise
+        if math.isinf(wake_interval_s):
+            protocol._transport.pause_reading()  # never woken: the owner pulls with read_pending()
         return protocol
 
     @property
@@ -143,6 +189,9 @@ class MavEndpoint(asyncio.DatagramProtocol):
         self._on_message = on_message
 
     def close(self) -> None:
+        if self._resume_handle is not None:
+            self._resume_handle.cancel()
+            self._resume_handle = None
         if self._transport is not None:
             self._transport.close()
 
@@ -170,6 +219,39 @@ class MavEndpoint(asyncio.DatagramProtocol):
         self.stats.send_errors += 1
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
+        """The event loop's wake: this datagram, then every other one queued on the socket."""
+        self.stats.wakes += 1
+        if self._wake_interval_s > 0.0 and self._transport is not None and not math.isinf(self._wake_interval_s):
+            self._transport.pause_reading()
+            self._resume_handle = asyncio.get_running_loop().call_later(self._wake_interval_s, self._resume)
+        self._handle_datagram(data, addr)
+        self.read_pending(limit=MAX_DATAGRAMS_PER_WAKE - 1)
+
+    def read_pending(self, *, limit: int = MAX_DATAGRAMS_PER_WAKE) -> int:
+        """Read and hand over the datagrams queued on the socket now, at most ``limit``;
+        returns how many were read. Never blocks."""
+        if self._sock is None or self._transport is None:
+            return 0
+        n = 0
+        while n < limit:
+            try:
+                data, addr = self._sock.recvfrom(MAX_DATAGRAM_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # an ICMP error of an earlier send, as the transport reports it
+                self.error_received(exc)
+                n += 1
+                continue
+            n += 1
+            self._handle_datagram(data, addr)
+        return n
+
+    def _resume(self) -> None:
+        self._resume_handle = None
+        if self._transport is not None and not self._transport.is_closing():
+            self._transport.resume_reading()  # what queued meanwhile wakes us at once
+
+    def _handle_datagram(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
         try:

@@ -1,6 +1,7 @@
 """The whole fleet's speed: ``fleetpilot run`` end to end, its real-time factor and where the time goes.
 
-    python benchmarks/bench_fleet.py [SCENARIO] [--runs 3] [--speedup max] [--vessels K] [--keep DIR]
+    python benchmarks/bench_fleet.py [SCENARIO] [--runs 3] [--speedup max] [--vessels K] [--time-limit-s S]
+                                     [--keep DIR]
 
 Runs ``python -m autopilot run SCENARIO --no-plots`` (default ``missions/paper-obstacles.toml``,
 default ``--speedup max``) as a child process on a free port base, everything over loopback UDP
@@ -14,7 +15,8 @@ as a user runs it, and prints for each run, side by side:
   50 ms at most are missed), as milliseconds per lockstep step and as a share of the wall
   time; with their context switches (involuntary ones mean the process waited for a core);
 - the simulator's step: its own work (sensing, recording, encoding and sending, integrating)
-  against its wait for the replies, and each vessel's reply latency (frame sent to answer
+  against its wait for the replies, in wall and CPU milliseconds (wall beyond CPU in its own
+  work is time it waited for a core), and each vessel's reply latency (frame sent to answer
   received) and how often it was the last to answer;
 - the link per step: datagrams and bytes between the simulator and the vessels (the
   simulator's endpoint counters), between the vessels and the ground station (the launcher's
@@ -86,7 +88,7 @@ def _children(pid: int) -> list[int]:
     return [int(x) for x in text.split()]
 
 
-def _sample(pid: int, into: dict[int, ProcSample]) -> None:
+def _sample(pid: int, into: dict[int, ProcSample], *, root_pid: int) -> None:
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
         status = Path(f"/proc/{pid}/status").read_text()
@@ -97,8 +99,8 @@ def _sample(pid: int, into: dict[int, ProcSample]) -> None:
     sample = into.get(pid)
     if sample is None:
         name = _proc_name(pid)
-        if name is None:
-            return
+        if name is None or (name == "launcher" and pid != root_pid):
+            return  # not ours, or a child between fork and exec (it still has the launcher's command line)
         sample = into[pid] = ProcSample(name=name)
     sample.cpu_s = cpu_s
     vol = re.search(r"^voluntary_ctxt_switches:\s+(\d+)", status, re.M)
@@ -121,7 +123,7 @@ class ProcessSampler(threading.Thread):
             stack = [self.root_pid]
             while stack:
                 pid = stack.pop()
-                _sample(pid, self.samples)
+                _sample(pid, self.samples, root_pid=self.root_pid)
                 stack.extend(_children(pid))
             self._stop_event.wait(SAMPLE_PERIOD_S)
 
@@ -194,20 +196,27 @@ def free_port_base() -> int:
     raise RuntimeError("no free range of UDP ports on loopback")
 
 
-def fewer_vessels(scenario: Path, k: int, work: Path) -> Path:
-    """A copy of the scenario with its first ``k`` vessels (``listens_to`` dropped: every
-    follower then listens to the leader), next to the original so relative charts resolve."""
+def variant(scenario: Path, *, vessels: int | None, time_limit_s: float | None) -> Path:
+    """A copy of the scenario with only its first ``vessels`` vessels (``listens_to`` dropped:
+    every follower then listens to the leader) and/or another ``time_limit_s``, next to the
+    original so that a relative chart path still resolves; the caller deletes it."""
     text = scenario.read_text(encoding="utf-8")
-    head, *blocks = re.split(r"(?m)^(?=\[\[vessels\]\])", text)
-    tail = ""
-    if blocks:  # the last vessel block runs into whatever table follows it
-        last = blocks[-1]
-        m = re.search(r"(?m)^\[(?!\[vessels\]\])", last[1:])
-        if m:
-            blocks[-1], tail = last[:m.start() + 1], last[m.start() + 1:]
-    head = re.sub(r"(?m)^listens_to\s*=.*$", "", head)
-    path = scenario.parent / f".bench-{k}-{os.getpid()}-{scenario.name}"
-    path.write_text(head + "".join(blocks[:k]) + tail, encoding="utf-8")
+    if vessels is not None:
+        head, *blocks = re.split(r"(?m)^(?=\[\[vessels\]\])", text)
+        tail = ""
+        if blocks:  # the last vessel block runs into whatever table follows it
+            last = blocks[-1]
+            m = re.search(r"(?m)^\[(?!\[vessels\]\])", last[1:])
+            if m:
+                blocks[-1], tail = last[:m.start() + 1], last[m.start() + 1:]
+        head = re.sub(r"(?m)^listens_to\s*=.*$", "", head)
+        text = head + "".join(blocks[:vessels]) + tail
+    if time_limit_s is not None:
+        text, n = re.subn(r"(?m)^time_limit_s\s*=.*$", f"time_limit_s = {time_limit_s}", text)
+        if n != 1:
+            raise SystemExit(f"{scenario}: no time_limit_s line to change")
+    path = scenario.parent / f".bench-{os.getpid()}-{scenario.name}"
+    path.write_text(text, encoding="utf-8")
     return path
 
 
@@ -283,11 +292,15 @@ def report(r: RunResult, label: str) -> list[str]:
     lines.append(f"  {'all':<10} {total:7.2f} {total * per_step * 1e3:8.3f} {100 * total / wall:8.0f}%   "
                  f"(machine busy {busy:.1f} CPU s = {100 * busy / (wall * cores):.0f}% of {cores} cores)")
     t = s.get("timing")
-    if t:
-        ms = t["per_step_ms"]
-        own = sum(v for k, v in ms.items() if k not in ("wait_replies", "pace"))
-        lines.append("  simulator per step, ms: " + ", ".join(f"{k} {v:.3f}" for k, v in ms.items())
-                     + f"; own work {own:.3f}, waiting {ms['wait_replies']:.3f}")
+    if t:  # (a summary of before the CPU split has per_step_ms, wall only)
+        wall_ms = t.get("wall_per_step_ms") or t["per_step_ms"]
+        cpu_ms = t.get("cpu_per_step_ms") or dict.fromkeys(wall_ms, float("nan"))
+        lines.append("  simulator per step, ms wall (CPU): " + ", ".join(
+            f"{k} {wall_ms[k]:.3f} ({cpu_ms[k]:.3f})" for k in wall_ms))
+        own_wall = sum(v for k, v in wall_ms.items() if k not in ("wait_replies", "pace"))
+        own_cpu = sum(v for k, v in cpu_ms.items() if k not in ("wait_replies", "pace"))
+        lines.append(f"    own work {own_wall:.3f} ({own_cpu:.3f}), waiting for replies {wall_ms['wait_replies']:.3f} "
+                     f"(of it receiving {cpu_ms['wait_replies']:.3f})")
         lines.append("  reply latency mean/max ms, times last: " + "  ".join(
             f"{v}: {t['reply_latency_mean_ms'][v]:.2f}/{t['reply_latency_max_ms'][v]:.0f}, "
             f"{t['last_to_answer'].get(v, 0)}" for v in t["reply_latency_mean_ms"]))
@@ -295,7 +308,8 @@ def report(r: RunResult, label: str) -> list[str]:
     if link and steps:
         lines.append(f"  link per step: sim->vessels {link['datagrams_out'] * per_step:.2f} datagrams "
                      f"{link['bytes_out'] * per_step:.0f} B ({link['messages_out'] * per_step:.2f} msgs); "
-                     f"vessels->sim {link['datagrams_in'] * per_step:.2f} datagrams {link['bytes_in'] * per_step:.0f} B")
+                     f"vessels->sim {link['datagrams_in'] * per_step:.2f} datagrams {link['bytes_in'] * per_step:.0f} B"
+                     + (f" in {link['wakes'] * per_step:.2f} wakes" if "wakes" in link else ""))
     if r.tlogs and steps:
         v_msgs = sum(c["vessel_msgs"] for c in r.tlogs.values())
         v_bytes = sum(c["vessel_bytes"] for c in r.tlogs.values())
@@ -314,6 +328,9 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=1, help="runs, one after the other (default 1)")
     parser.add_argument("--speedup", default="max", help="--speedup of the run (default max)")
     parser.add_argument("--vessels", type=int, default=None, metavar="K", help="only the scenario's first K vessels")
+    parser.add_argument("--time-limit-s", type=float, default=None, metavar="S",
+                        help="stop the mission after S s of simulation time (the run then exits 1: for CPU per "
+                             "step, not for the real-time factor of the whole mission)")
     parser.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the runs' outputs in DIR")
     args = parser.parse_args()
     scenario = args.scenario.resolve()
@@ -321,10 +338,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
         work = args.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        path = fewer_vessels(scenario, args.vessels, work) if args.vessels else scenario
+        changed = args.vessels is not None or args.time_limit_s is not None
+        path = variant(scenario, vessels=args.vessels, time_limit_s=args.time_limit_s) if changed else scenario
         try:
             print(f"fleetpilot run {args.scenario} --speedup {args.speedup} --no-plots"
                   + (f" (first {args.vessels} vessels)" if args.vessels else "")
+                  + (f" (time limit {args.time_limit_s:g} s)" if args.time_limit_s else "")
                   + f"; {os.cpu_count()} cores", flush=True)
             for i in range(args.runs):
                 r = one_run(path, speedup=args.speedup, out=work / f"run-{i + 1}")

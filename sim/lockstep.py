@@ -107,25 +107,35 @@ class LockstepParams:
         check("progress_interval_s", self.progress_interval_s > 0, "> 0")
 
 
+#: the phases of a step, in order, as :class:`StepTiming` splits it
+STEP_PHASES = ("pace", "sense", "record", "send", "wait_replies", "integrate")
+
+
 @dataclass(kw_only=True)
 class StepTiming:
-    """Where the simulator's wall time goes while stepping, seconds (``time.perf_counter``),
-    summed over the steps: its own work (the sensor scans and nav states, the trajectory rows,
-    encoding and sending the frames, the world's integration and checks) and the wait for the
-    replies; per vessel, the reply latency (frame sent to its HIL_ACTUATOR_CONTROLS received)
+    """Where the simulator's time goes while stepping, summed over the steps, in seconds of
+    wall time (``time.perf_counter``) and of this thread's CPU (``time.thread_time``), per
+    phase of :data:`STEP_PHASES`: pacing, sensing (scans and nav states), recording
+    trajectory rows, encoding and sending the frames, waiting for the replies (the CPU spent
+    in it is the receiving: the replies' decoding and handling), integrating the world.
+    Wall time beyond CPU time in a phase of its own work is time the process waited for a
+    core. Per vessel: the reply latency (frame sent to its HIL_ACTUATOR_CONTROLS received)
     and how often it was the last to answer (the one the step waited for)."""
 
     steps: int = 0
-    sense_s: float = 0.0
-    record_s: float = 0.0
-    send_s: float = 0.0
-    wait_s: float = 0.0
-    integrate_s: float = 0.0
-    pace_s: float = 0.0
+    wall_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STEP_PHASES, 0.0))
+    cpu_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STEP_PHASES, 0.0))
     reply_latency_sum_s: dict[int, float] = field(default_factory=dict)
     reply_latency_max_s: dict[int, float] = field(default_factory=dict)
     replies: dict[int, int] = field(default_factory=dict)
     last_to_answer: dict[int, int] = field(default_factory=dict)
+
+    def add_step(self, marks: list[tuple[float, float]]) -> None:
+        """One step's (wall, CPU) clock readings at the start and after each phase."""
+        for phase, (w0, c0), (w1, c1) in zip(STEP_PHASES, marks, marks[1:]):
+            self.wall_s[phase] += w1 - w0
+            self.cpu_s[phase] += c1 - c0
+        self.steps += 1
 
     def reply(self, sysid: int, latency_s: float) -> None:
         self.reply_latency_sum_s[sysid] = self.reply_latency_sum_s.get(sysid, 0.0) + latency_s
@@ -135,12 +145,12 @@ class StepTiming:
     def as_dict(self) -> dict[str, Any]:
         """Totals in seconds and per-step means in milliseconds (``sim-summary.json``)."""
         n = max(1, self.steps)
-        parts = {"sense": self.sense_s, "record": self.record_s, "send": self.send_s,
-                 "wait_replies": self.wait_s, "integrate": self.integrate_s, "pace": self.pace_s}
         return {
             "steps": self.steps,
-            "total_s": {k: round(v, 4) for k, v in parts.items()},
-            "per_step_ms": {k: round(1e3 * v / n, 4) for k, v in parts.items()},
+            "wall_s": {k: round(v, 4) for k, v in self.wall_s.items()},
+            "cpu_s": {k: round(v, 4) for k, v in self.cpu_s.items()},
+            "wall_per_step_ms": {k: round(1e3 * v / n, 4) for k, v in self.wall_s.items()},
+            "cpu_per_step_ms": {k: round(1e3 * v / n, 4) for k, v in self.cpu_s.items()},
             "reply_latency_mean_ms": {str(s): round(1e3 * self.reply_latency_sum_s[s] / self.replies[s], 4)
                                       for s in sorted(self.replies)},
             "reply_latency_max_ms": {str(s): round(1e3 * v, 3) for s, v in sorted(self.reply_latency_max_s.items())},
@@ -318,27 +328,28 @@ class LockstepSimulator:
                 pass
 
     async def _step_once(self, trajectory: TrajectoryWriter) -> None:
-        world, timing, clock = self.world, self.timing, time.perf_counter
+        world = self.world
         t_s = world.time_s
         live = {s for s, link in self.links.items() if link.live}
-        t0 = clock()
+        marks = [(time.perf_counter(), time.thread_time())]  # after each phase of STEP_PHASES
         await self._pace(t_s, speedup=self.params.speedup if live else min(self.params.speedup or 1.0, 1.0))
-        t1 = clock()
+        marks.append((time.perf_counter(), time.thread_time()))
         if world.steps == 0 and self._hold_frames is not None:
             scans, navs = self._hold_frames  # step 0 is the frame the hold was repeating
         else:
             scans, navs = world.scan_ranges_m(), world.nav_states()
-        t2 = clock()
+        marks.append((time.perf_counter(), time.thread_time()))
         if world.steps % self._record_every_steps == 0:
             self._record(trajectory, navs)
-        t3 = clock()
+        marks.append((time.perf_counter(), time.thread_time()))
         if time_usec_of(t_s) != self._awaited_usec:
             self._answered_now = set()
         self._awaited_usec = time_usec_of(t_s)
         self._waiting = live - self._answered_now
         self._answered.clear()
         self._send_frames(scans, navs, skip=self._answered_now)
-        t4 = self._sent_at = clock()
+        self._sent_at = time.perf_counter()
+        marks.append((self._sent_at, time.thread_time()))
         if self._waiting:
             try:
                 async with asyncio.timeout(self.params.reply_timeout_s):
@@ -348,17 +359,11 @@ class LockstepSimulator:
         else:
             await asyncio.sleep(0)  # let datagrams and signals in
         self._waiting = set()
-        t5 = clock()
+        marks.append((time.perf_counter(), time.thread_time()))
         for c in world.step():
             self._collision(c)
-        t6 = clock()
-        timing.steps += 1
-        timing.pace_s += t1 - t0
-        timing.sense_s += t2 - t1
-        timing.record_s += t3 - t2
-        timing.send_s += t4 - t3
-        timing.wait_s += t5 - t4
-        timing.integrate_s += t6 - t5
+        marks.append((time.perf_counter(), time.thread_time()))
+        self.timing.add_step(marks)
 
     def _record(self, trajectory: TrajectoryWriter, navs) -> None:
         trajectory.write(self.world.trajectory_rows({s: link.mode for s, link in self.links.items()}, navs))
