@@ -16,7 +16,7 @@ Collisions (each episode reported once, when it begins; it ends when the contact
   one event per pair, with ``sysid`` the lower of the two.
 
 Clearances kept over the run (for ``sim-summary.json``): the least distance from any vessel's
-centre to any obstacle's edge or to land (a land cell's square, or the chart's edge; negative
+centre to any obstacle's edge or to land (a land cell's square; not the chart's edge; negative
 when a centre went inside an obstacle's circle, 0 on land), and the least centre-to-centre
 distance between two vessels.
 """
@@ -228,10 +228,12 @@ class World:
         return began
 
     def _update_land_clearance(self, fix: ChartFix) -> None:
-        """Least distance to land or the chart's edge; the exact (KD-tree) distance only for
-        vessels whose distance-field lower bound could beat the running minimum."""
+        """Least distance to land (0 on land or off the chart); the exact (KD-tree) distance
+        only for vessels whose distance-field lower bound could beat the running minimum. The
+        chart's edge is not land for this measure: in open water it is only where the chart
+        ends, and the contract's clearance is to obstacles and land."""
         chart = self.land.chart
-        best = min(self.min_obstacle_clearance_m, float(np.maximum(fix.edge_distance_m, 0.0).min()))
+        best = self.min_obstacle_clearance_m
         if fix.blocked.any():
             best = min(best, 0.0)
         else:

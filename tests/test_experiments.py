@@ -140,7 +140,10 @@ def test_the_mission_completes_with_no_collision_and_safe_distances(flights, nam
     assert flight.exit_code == 0, flight.output[-3000:]
     assert "COMPLETED" in flight.output
     assert m["completed"] is True and m["collisions"] == []
-    assert m["min_obstacle_clearance_m"] > 0.0
+    if flight.scenario.obstacles or flight.scenario.chart.land.any():
+        assert m["min_obstacle_clearance_m"] > 0.0
+    else:  # open water: nothing to keep clear of (the chart's edge is not land)
+        assert m["min_obstacle_clearance_m"] is None
     safety_distance_m = params_for_vessel(flight.scenario)["PEER_SAFE_DIST"]
     assert m["min_vessel_separation_m"] > safety_distance_m
     # the leader reached its goal
