@@ -181,28 +181,27 @@ APF_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
 @dataclass(frozen=True, kw_only=True)
 class PeerRepulsionParams:
     """Repulsion between vessels (issue 5 item 6; the paper does not treat it): eq. 27 with its
-    own gain, acting on peers closer than ``safety_distance_m`` (centre to centre).
+    own gain, acting on peers closer than ``influence_m`` (centre to centre), with its pole at
+    ``safety_distance_m`` as ``collision_margin_m`` sets it for obstacles: rho is the distance
+    minus ``safety_distance_m`` and rho0 = ``influence_m - safety_distance_m``, so the
+    repulsion starts at the influence distance and grows without bound as two vessels near the
+    safety distance (a safety distance of 0 is eq. 27 centre to centre)."""
 
-    ``keep_out_m`` moves the pole out as ``collision_margin_m`` does for obstacles: rho is the
-    distance minus ``keep_out_m`` and rho0 = ``safety_distance_m - keep_out_m``, so the
-    repulsion still starts at the safety distance but grows without bound as two vessels near
-    ``keep_out_m`` apart (0: eq. 27 centre to centre)."""
-
-    #: beta for peers, m^4/s (about 5 m/s at half the safety distance of 100 m)
+    #: beta for peers, m^4/s (with the defaults: 0.4 m/s at 120 m, 2.4 m/s at 90 m, 14 m/s at 75 m)
     gain_m4_per_s: float = 1.25e6
-    #: the repulsion's influence distance: peers closer than this repel, m
-    safety_distance_m: float = 100.0
-    #: the repulsion's pole, centre to centre, m
-    keep_out_m: float = 0.0
+    #: peers closer than this repel, m (the V's neighbours are 200 m apart: none while in formation)
+    influence_m: float = 150.0
+    #: the repulsion's pole, the separation it defends, m (four 15 m hull lengths)
+    safety_distance_m: float = 60.0
     min_rho_m: float = 1.0
 
     def __post_init__(self) -> None:
-        _finite_positive(self, ("gain_m4_per_s", "safety_distance_m", "min_rho_m"))
-        _require(math.isfinite(self.keep_out_m) and self.keep_out_m >= 0.0,
-                 f"keep_out_m must be >= 0 and finite, got {self.keep_out_m!r}")
-        _require(self.keep_out_m + self.min_rho_m < self.safety_distance_m,
-                 f"keep_out_m + min_rho_m ({self.keep_out_m:g} + {self.min_rho_m:g}) must be less than "
-                 f"safety_distance_m ({self.safety_distance_m:g})")
+        _finite_positive(self, ("gain_m4_per_s", "influence_m", "min_rho_m"))
+        _require(math.isfinite(self.safety_distance_m) and self.safety_distance_m >= 0.0,
+                 f"safety_distance_m must be >= 0 and finite, got {self.safety_distance_m!r}")
+        _require(self.safety_distance_m + self.min_rho_m < self.influence_m,
+                 f"safety_distance_m + min_rho_m ({self.safety_distance_m:g} + {self.min_rho_m:g}) must be less "
+                 f"than influence_m ({self.influence_m:g})")
 
     @classmethod
     def from_params(cls, params: Mapping[str, float]) -> "PeerRepulsionParams":
@@ -213,8 +212,8 @@ class PeerRepulsionParams:
 #: PeerRepulsionParams field -> the vessel parameter (autopilot.params) it is built from.
 PEER_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
     "gain_m4_per_s": "PEER_BETA",
+    "influence_m": "PEER_REP_DIST",
     "safety_distance_m": "PEER_SAFE_DIST",
-    "keep_out_m": "PEER_KEEP_OUT",
 })
 
 
@@ -357,15 +356,15 @@ def resultant_force(
 
 
 def peer_repulsion(own_xy_m: ArrayLike, peers_xy_m: ArrayLike, *, params: PeerRepulsionParams) -> np.ndarray:
-    """The summed repulsion (m/s) of every peer closer than ``safety_distance_m``: eq. 27 with
-    the peer's position as the obstacle, rho centre to centre less ``keep_out_m``, rho0 = the
-    safety distance less ``keep_out_m``.
+    """The summed repulsion (m/s) of every peer closer than ``influence_m``: eq. 27 with the
+    peer's position as the obstacle, rho centre to centre less ``safety_distance_m``, rho0 =
+    ``influence_m - safety_distance_m``.
     Add it to whatever the vessel commands (consensus or avoidance), then saturate."""
     pos = _xy(own_xy_m, "own_xy_m")
     peers = _points(peers_xy_m, "peers_xy_m")
     dist = np.hypot(*(pos - peers).T).reshape(-1)
-    return _repulsions(pos, peers, dist, gain=params.gain_m4_per_s, influence_m=params.safety_distance_m,
-                       margin_m=params.keep_out_m, min_rho_m=params.min_rho_m).sum(axis=0)
+    return _repulsions(pos, peers, dist, gain=params.gain_m4_per_s, influence_m=params.influence_m,
+                       margin_m=params.safety_distance_m, min_rho_m=params.min_rho_m).sum(axis=0)
 
 
 def force_to_velocity_mps(
@@ -661,6 +660,11 @@ def sectors_to_points(
     return own + d[seen, None] * np.column_stack((np.sin(bearing[seen]), np.cos(bearing[seen])))
 
 
+#: Up to this many points (a few objects in a scan) are clustered with a pairwise table (n^3/log n
+#: booleans: cheaper than building a KD-tree for them); more go through scipy.spatial.
+_SMALL_CLUSTER_N = 32
+
+
 def cluster_labels(points_xy_m: ArrayLike, *, link_m: float) -> np.ndarray:
     """The object each point belongs to (N ints, 0..K-1): points closer than ``link_m`` to each
     other, directly or through others (single linkage), are one object."""
@@ -668,6 +672,16 @@ def cluster_labels(points_xy_m: ArrayLike, *, link_m: float) -> np.ndarray:
     _require(math.isfinite(link_m) and link_m > 0.0, f"link_m must be > 0, got {link_m!r}")
     if len(pts) <= 1:
         return np.zeros(len(pts), dtype=int)
+    if len(pts) <= _SMALL_CLUSTER_N:  # a sensor's sectors: the pairwise table beats a KD-tree
+        # reachability by repeated squaring of the link matrix (paths double each time)
+        reach = (np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1]) < link_m)
+        for _ in range(max(1, int(math.ceil(math.log2(len(pts)))))):
+            grown = (reach[:, :, None] & reach[None, :, :]).any(axis=1)
+            if np.array_equal(grown, reach):
+                break
+            reach = grown
+        first = reach.argmax(axis=1)  # each point's lowest-numbered fellow names its object
+        return np.unique(first, return_inverse=True)[1].reshape(-1)
     pairs = spatial.cKDTree(pts).query_pairs(link_m, output_type="ndarray")
     adjacency = sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
     return csgraph.connected_components(adjacency, directed=False)[1]

@@ -300,7 +300,7 @@ def statustext_event(text: str) -> tuple[str, dict[str, Any]]:
     accepted...`` (autopilot/mission.py), any text containing "failsafe" (any case), else
     ``statustext``."""
     formation = parse_event_text(text)
-    if formation is not None:
+    if formation is not None and formation.kind in _FORMATION_KINDS:
         extra: dict[str, Any] = {}
         if formation.xy_m is not None:
             extra["xy_m"] = list(formation.xy_m)

@@ -53,6 +53,8 @@ class PlanRequest:
     start_xy_m: Point
     waypoints_xy_m: tuple[Point, ...]
     purpose: str  # "mission", "home" or "replan" (the rest of the mission, the route kept meanwhile)
+    #: a re-plan's own FMS saturation distance, m (None: the mission's)
+    safety_distance_m: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -205,7 +207,7 @@ class Helm:
             return
         self._enter_hold(f"No route: {reason}")
 
-    def request_replan(self) -> bool:
+    def request_replan(self, *, safety_distance_m: float | None = None) -> bool:
         """Plan the rest of the mission again from where the vessel is (its chart changed: an
         obstacle was found), following the present route until the new one comes
         (:meth:`accept_route`). False, and nothing asked, unless in AUTO on a route and not
@@ -215,7 +217,8 @@ class Helm:
         self._plan_generation += 1
         self._awaiting = self._plan_generation
         self._pending = PlanRequest(generation=self._plan_generation, start_xy_m=self._last_xy_m or self.home_xy_m,
-                                    waypoints_xy_m=self.waypoints_xy_m[self.current_seq - 1:], purpose="replan")
+                                    waypoints_xy_m=self.waypoints_xy_m[self.current_seq - 1:], purpose="replan",
+                                    safety_distance_m=safety_distance_m)
         return True
 
     @property

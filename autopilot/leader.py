@@ -87,6 +87,8 @@ class Leader:
     #: the formation's tolerance, m: errors within it do not slow the leader
     tolerance_m: float
     params: Params
+    #: the mission's FMS saturation distance, m (None: the planner's default)
+    safety_distance_m: float | None = None
     marked: list[MarkedObstacle] = field(default_factory=list)
 
     def set_params(self, params: Params) -> None:
@@ -133,6 +135,17 @@ class Leader:
                                                 np.array([m.radius_m for m in marks]))
         self.marked.extend(marks)
         return tuple(marks)
+
+    def replan_safety_distance_m(self, xy_m: Point) -> float:
+        """The FMS saturation distance for a re-plan from ``xy_m``: the mission's, but at most
+        80 % of the clearance from there to the nearest marked obstacle's edge. The speed map is
+        then 1 where the leader is, so the new route goes round the obstacle from here instead
+        of first running from it (back the way it came), m."""
+        from autopilot.planner import DEFAULT_SAFETY_DISTANCE_M
+
+        mission = self.safety_distance_m if self.safety_distance_m is not None else DEFAULT_SAFETY_DISTANCE_M
+        clearance = min((math.dist(xy_m, m.centre_xy_m) - m.radius_m for m in self.marked), default=math.inf)
+        return max(2.0 * self.chart.cell_m, min(mission, 0.8 * clearance))
 
     def _known(self, o: SensedObject) -> bool:
         return any(math.dist(o.nearest_xy_m, m.centre_xy_m) <= m.radius_m + CLUSTER_LINK_M for m in self.marked)

@@ -151,10 +151,11 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec(name="APF_SPD_MIN", unit="m/s", min_value=0.1, max_value=10.0, default=2.0,
               description="least commanded speed in avoidance (keeps steerage), m/s"),
     # -- peers (issue 5; autopilot.avoidance.PeerRepulsionParams.from_params) -------------
-    ParamSpec(name="PEER_SAFE_DIST", unit="m", min_value=1.0, max_value=2000.0, default=100.0,
+    ParamSpec(name="PEER_SAFE_DIST", unit="m", min_value=0.0, max_value=2000.0, default=60.0,
+              description="safety distance between vessels (centre to centre): the peer repulsion's "
+                          "pole, eq. 27 with rho = distance - this, m"),
+    ParamSpec(name="PEER_REP_DIST", unit="m", min_value=1.0, max_value=2000.0, default=150.0,
               description="peers closer than this (centre to centre) repel each other, m"),
-    ParamSpec(name="PEER_KEEP_OUT", unit="m", min_value=0.0, max_value=2000.0, default=0.0,
-              description="the peer repulsion's pole (eq. 27 with rho = distance - this), m"),
     ParamSpec(name="PEER_BETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=1.25e6,
               description="peer repulsion gain (eq. 27 between vessels), m^4/s"),
     ParamSpec(name="PEER_MASK_M", unit="m", min_value=0.0, max_value=500.0, default=30.0,

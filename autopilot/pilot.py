@@ -59,7 +59,7 @@ class Pilot:
         follower = leader = None
         if sysid == leader_sysid:
             leader = Leader(chart=scenario.chart, slots_fwd_stbd_m=slots, tolerance_m=scenario.formation.tolerance_m,
-                            params=params)
+                            params=params, safety_distance_m=scenario.mission.safety_distance_m)
         else:
             follower = Follower(sysid=sysid, leader_sysid=leader_sysid,
                                 listens_to=tuple(scenario.formation.listens_to.get(sysid, (leader_sysid,))),
@@ -105,7 +105,7 @@ class Pilot:
                                              segment_index=self.helm.segment_index)
                     events += [HelmEvent(kind="text", text=m.text, severity=5) for m in marks]
                     if any(m.threat for m in marks):
-                        self.helm.request_replan()
+                        self.helm.request_replan(safety_distance_m=self.leader.replan_safety_distance_m(nav.xy_m))
                 cruise = self.leader.cruise_speed_mps(nav=nav, peers=self.peers)
                 if self.helm.planning:
                     cruise = min(cruise, REPLAN_SPEED_FRACTION * params["CRUISE_SPEED"])

@@ -8,11 +8,17 @@ pictures, from what the simulator wrote (``trajectory.csv``, ``sim-events.jsonl`
     AVOID enter [anything]              the follower begins an avoidance episode
     AVOID leave [anything]              ... and ends it
     VOBST x=<x_m> y=<y_m> [anything]    it added a virtual obstacle at (x_m, y_m)
+    REPLAN x=<x_m> y=<y_m> [anything]   the leader found an obstacle about (x_m, y_m) that
+                                        threatens its route, and re-plans round it
 
 Each may carry ``t=<seconds>`` (the vessel's simulation time of the event) among its words;
 without it the event's time is the vessel's latest ``time_boot_ms`` when the STATUSTEXT arrived.
-The texts ``autopilot/avoidance.py`` writes for people ("avoidance entered: ...", "avoidance
-left ...", "virtual obstacle <side> (<x>,<y>)") are read the same way.
+The vessels write exactly these (``autopilot/avoidance.py``'s events, ``autopilot/leader.py``'s
+marks: ``AVOID enter t=<s> obstacle <m> m``, ``AVOID leave t=<s> after <s> s``,
+``VOBST x=<m> y=<m> t=<s> <side>``, ``REPLAN x=<m> y=<m> r=<m> t=<s>``). Older texts
+("avoidance entered: ...", "avoidance left ...", "virtual obstacle <side> (<x>,<y>)") are still
+read, for logs of earlier runs. Re-plans are not in ``metrics.json`` (the contract has no key
+for them); :func:`replans` lists them.
 
 **formation_converged_s** (CONTRACT.md): the first time after which every follower stays within
 ``formation.tolerance_m`` of its slot until the end, not counting the samples inside that
@@ -48,11 +54,13 @@ FORMATION_ERROR_PICTURE = "formation-error.png"
 AVOID_ENTER = "avoid_enter"
 AVOID_LEAVE = "avoid_leave"
 VIRTUAL_OBSTACLE = "virtual_obstacle"
+REPLAN = "replan"
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _T_WORD = re.compile(rf"(?:^|\s)t=({_NUMBER})(?:\s|$)")
 _AVOID = re.compile(r"^AVOID (enter|leave)\b")
 _VOBST = re.compile(rf"^VOBST x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
+_REPLAN = re.compile(rf"^REPLAN x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
 _HUMAN_ENTER = re.compile(r"^avoidance entered\b")
 _HUMAN_LEAVE = re.compile(r"^avoidance left\b")
 _HUMAN_VOBST = re.compile(rf"^virtual obstacle\b.*\(\s*({_NUMBER})\s*,\s*({_NUMBER})\s*\)")
@@ -60,9 +68,9 @@ _HUMAN_VOBST = re.compile(rf"^virtual obstacle\b.*\(\s*({_NUMBER})\s*,\s*({_NUMB
 
 @dataclass(frozen=True, kw_only=True)
 class FormationEvent:
-    """A parsed formation STATUSTEXT: ``kind`` is :data:`AVOID_ENTER`, :data:`AVOID_LEAVE` or
-    :data:`VIRTUAL_OBSTACLE`; ``xy_m`` the virtual obstacle (local metres); ``t_s`` the time the
-    text carries, if any."""
+    """A parsed formation STATUSTEXT: ``kind`` is :data:`AVOID_ENTER`, :data:`AVOID_LEAVE`,
+    :data:`VIRTUAL_OBSTACLE` or :data:`REPLAN`; ``xy_m`` the virtual obstacle or the obstacle
+    re-planned round (local metres); ``t_s`` the time the text carries, if any."""
 
     kind: str
     xy_m: tuple[float, float] | None = None
@@ -79,6 +87,8 @@ def parse_event_text(text: str) -> FormationEvent | None:
         return FormationEvent(kind=AVOID_ENTER if m.group(1) == "enter" else AVOID_LEAVE, t_s=t_s)
     if m := _VOBST.match(text):
         return FormationEvent(kind=VIRTUAL_OBSTACLE, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
+    if m := _REPLAN.match(text):
+        return FormationEvent(kind=REPLAN, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
     if _HUMAN_ENTER.match(text):
         return FormationEvent(kind=AVOID_ENTER, t_s=t_s)
     if _HUMAN_LEAVE.match(text):
@@ -135,10 +145,19 @@ def avoidance_episodes(events: Iterable[Mapping[str, Any]], *, end_s: float) -> 
 
 def virtual_obstacles(events: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """``[{sysid, t_s, xy_m}]`` of every VOBST event, in order."""
+    return _placed(events, VIRTUAL_OBSTACLE)
+
+
+def replans(events: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """``[{sysid, t_s, xy_m}]`` of every REPLAN event (the leader's), in order."""
+    return _placed(events, REPLAN)
+
+
+def _placed(events: Iterable[Mapping[str, Any]], kind: str) -> list[dict[str, Any]]:
     out = []
     for e in events:
         parsed = parse_event_text(str(e.get("text", "")))
-        if parsed is not None and parsed.kind == VIRTUAL_OBSTACLE:
+        if parsed is not None and parsed.kind == kind:
             out.append({"sysid": int(e["sysid"]), "t_s": _event_time(e, parsed), "xy_m": list(parsed.xy_m)})
     return out
 

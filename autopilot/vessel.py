@@ -828,8 +828,12 @@ class VesselProcess:
 
 def plan_route(chart, request: PlanRequest, *, method: str, safety_distance_m: float | None) -> list[tuple[float, float]]:
     """Plan with the project's planner (runs in a worker thread): the route's vertices, local
-    metres, from ``request.start_xy_m`` through its waypoints."""
+    metres, from ``request.start_xy_m`` through its waypoints; the request's own safety distance
+    (a re-plan's) if it has one, else ``safety_distance_m``."""
     from autopilot.planner import plan_mission_route
+
+    if request.safety_distance_m is not None:
+        safety_distance_m = request.safety_distance_m
 
     route = plan_mission_route(chart, start_xy_m=request.start_xy_m, waypoints_xy_m=list(request.waypoints_xy_m),
                                method=method, safety_distance_m=safety_distance_m)

@@ -366,6 +366,22 @@ def test_sectors_of_a_round_obstacle_reduce_to_its_nearest_point():
     assert len(nearest_per_cluster(np.zeros((0, 2)), own_xy_m=own, link_m=30.0)) == 0
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(min_value=2, max_value=60), st.integers(min_value=0, max_value=2**31 - 1))
+def test_small_sets_cluster_as_the_kd_tree_does(n, seed):
+    import autopilot.avoidance as avoidance
+
+    pts = np.random.default_rng(seed).uniform(0.0, 300.0, (n, 2))
+    small = avoidance.cluster_labels(pts, link_m=30.0) if n <= avoidance._SMALL_CLUSTER_N else None
+    saved, avoidance._SMALL_CLUSTER_N = avoidance._SMALL_CLUSTER_N, 0
+    try:
+        tree = avoidance.cluster_labels(pts, link_m=30.0)
+    finally:
+        avoidance._SMALL_CLUSTER_N = saved
+    if small is not None:  # the same partition, whatever the numbering
+        np.testing.assert_array_equal(small[:, None] == small[None, :], tree[:, None] == tree[None, :])
+
+
 def test_chart_points_within():
     land = np.zeros((40, 40), dtype=bool)
     land[20:24, 10:14] = True  # an island: x 500..700, y 1000..1200 with 50 m cells
@@ -382,8 +398,8 @@ def test_chart_points_within():
 # ------------------------------------------------------------------------------------------------
 # peers
 # ------------------------------------------------------------------------------------------------
-def test_peer_repulsion_is_eq_27_within_the_safety_distance():
-    params = PeerRepulsionParams(gain_m4_per_s=1e6, safety_distance_m=100.0)
+def test_peer_repulsion_is_eq_27_within_the_influence_distance():
+    params = PeerRepulsionParams(gain_m4_per_s=1e6, influence_m=100.0, safety_distance_m=0.0)
     f = peer_repulsion((0.0, 0.0), [(0.0, 60.0)], params=params)
     np.testing.assert_allclose(f, (0.0, -eq27_magnitude(1e6, 60.0, 100.0)))
     np.testing.assert_array_equal(peer_repulsion((0.0, 0.0), [(0.0, 101.0)], params=params), (0.0, 0.0))
@@ -403,12 +419,23 @@ def test_two_vessels_meeting_head_on_keep_apart():
         va, vb = (v * min(1.0, 12.86 / np.hypot(*v)) for v in (va, vb))
         a, b = a + 0.5 * va, b + 0.5 * vb
         least = min(least, math.dist(a, b))
-    assert least > 0.4 * params.safety_distance_m
+    assert least > params.safety_distance_m  # the pole holds them off
+
+
+def test_peer_repulsion_pole_is_at_the_safety_distance():
+    params = PeerRepulsionParams(gain_m4_per_s=1e6, influence_m=150.0, safety_distance_m=60.0)
+    f = peer_repulsion((0.0, 0.0), [(0.0, 100.0)], params=params)
+    np.testing.assert_allclose(f, (0.0, -eq27_magnitude(1e6, 40.0, 90.0)))  # rho, rho0 from the safety distance
+    np.testing.assert_array_equal(peer_repulsion((0.0, 0.0), [(0.0, 151.0)], params=params), (0.0, 0.0))
+    near = [float(np.hypot(*peer_repulsion((0.0, 0.0), [(0.0, d)], params=params))) for d in (120.0, 90.0, 70.0, 62.0)]
+    assert near == sorted(near) and near[-1] > 1000.0  # without bound toward the pole
 
 
 def test_peer_repulsion_params_are_validated():
+    with pytest.raises(ValueError, match="influence_m"):
+        PeerRepulsionParams(influence_m=0.0)
     with pytest.raises(ValueError, match="safety_distance_m"):
-        PeerRepulsionParams(safety_distance_m=0.0)
+        PeerRepulsionParams(influence_m=100.0, safety_distance_m=100.0)
 
 
 def test_no_progress_adds_a_virtual_obstacle_and_later_ones_keep_its_side():
