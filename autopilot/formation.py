@@ -114,8 +114,12 @@ class FormationGains:
     """Gains and limits of the consensus law.
 
     The defaults bring the paper's Table 1 fleet (15 kn vessels, followers allowed to sprint
-    to 25 kn) into a 20 m tolerance of its V in about the paper's 12 minutes (sec. V.A.3,
-    Fig. 18): see ``tests/test_formation.py``.
+    to 25 kn) into a 20 m tolerance of its V in 10.1 minutes as single integrators, and in
+    about 10 minutes in closed loop with the simulator's hulls (``tests/test_formation_e2e.py``);
+    the paper's Fig. 18 shows about 12 minutes, which k = 0.007 gives (11.45 min). k = 0.008
+    is the tuned default because with the obstacles of sec. V.B.1 the follower that stalls in
+    front of one (figure 25) must also be back in its slot before the leader reaches the goal
+    (about 14 minutes, as the paper has it): see ``tests/test_formation.py`` and the README.
     """
 
     #: k of the law, 1/s: the relative-position error decays at this rate per unit in-degree

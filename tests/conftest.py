@@ -31,7 +31,8 @@ def _ports_free(ports: FleetPorts, sysids: range) -> bool:
             s.close()
 
 
-def free_fleet_ports() -> FleetPorts:
+@pytest.fixture
+def fleet_ports() -> FleetPorts:
     """A ``FleetPorts`` whose every port (sysids 1-60) is free on loopback now."""
     import random
 
@@ -42,18 +43,6 @@ def free_fleet_ports() -> FleetPorts:
         if _ports_free(ports, range(1, 61)):
             return ports
     raise RuntimeError("no free range of UDP ports on loopback")
-
-
-@pytest.fixture
-def fleet_ports() -> FleetPorts:
-    """A ``FleetPorts`` whose every port (sysids 1-60) is free on loopback now."""
-    return free_fleet_ports()
-
-
-@pytest.fixture(scope="module")
-def module_fleet_ports() -> FleetPorts:
-    """As ``fleet_ports``, for a module-scoped fixture (one run shared by a module's tests)."""
-    return free_fleet_ports()
 
 
 @pytest.fixture

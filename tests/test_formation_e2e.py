@@ -1,18 +1,18 @@
-"""The formation end to end, as a user runs it: ``fleetpilot run`` with the real processes (the
-simulator and one autopilot per vessel) over loopback UDP in lockstep at ``--speedup max``,
-judged on the outputs it leaves (metrics.json, gcs-events.jsonl, the ground station's tlogs).
+"""The formation's distributed parts end to end, as a user runs them: ``fleetpilot run`` with the
+real processes (the simulator and one autopilot per vessel) over loopback UDP in lockstep at
+``--speedup max``, judged on the outputs it leaves (metrics.json, gcs-events.jsonl,
+trajectory.csv, the ground station's tlogs).
 
-- paper-formation.toml (paper sec. V.A.3, Table 1): the five vessels form the V and keep it to
-  the goal;
-- paper-obstacles.toml (sec. V.B.1): the followers in the obstacles' way enter avoidance, keep
-  clear of every collision radius, and return to their slots; the virtual obstacle of figure 25;
-- both: no two vessels ever closer than the safety distance (PEER_SAFE_DIST);
-- the leader, too: an obstacle on its route is marked and the route re-planned round it, and the
-  followers get the new route over the peer link;
+- the leader, too: an obstacle on its route is found by its sensor, marked and the route
+  re-planned round it; the followers get both routes over the peer link with the mission
+  protocol, keep their slots by consensus and report their slot errors (NAMED_VALUE_FLOAT
+  ``SLOT_ERR`` at 1 Hz); nobody closer than the safety distance;
 - a follower refuses a route from anyone but the leader (MAV_MISSION_DENIED).
 
-Each full run is one module-scoped fixture shared by several tests (about 1-2 min wall each on
-a loaded two-core machine).
+The paper's experiments themselves (paper-formation.toml: the V forms and holds to the goal;
+paper-obstacles.toml: the followers in the obstacles' way avoid, keep clear and return; no two
+vessels closer than PEER_SAFE_DIST) are flown once each by ``tests/test_experiments.py``; they
+are not flown again here.
 """
 
 from __future__ import annotations
@@ -36,8 +36,6 @@ from autopilot.params import Params
 from autopilot.scenario import load_scenario
 from test_follow import TRIO
 
-REPO = Path(__file__).resolve().parent.parent
-MISSIONS = REPO / "missions"
 SAFETY_DISTANCE_M = Params.defaults()["PEER_SAFE_DIST"]
 RUN_TIMEOUT_S = 540.0
 
@@ -85,87 +83,6 @@ class Run:
                 f"{m['min_vessel_separation_m']} m")
 
 
-def _shared_run(name: str, tmp_path_factory, ports) -> Run:
-    run = Run(MISSIONS / f"{name}.toml", tmp_path_factory.mktemp(name), port_base=ports.port_base)
-    print(run.report())
-    return run
-
-
-@pytest.fixture(scope="module")
-def obstacles_run(tmp_path_factory, module_fleet_ports) -> Run:
-    return _shared_run("paper-obstacles", tmp_path_factory, module_fleet_ports)
-
-
-@pytest.fixture(scope="module")
-def formation_run(tmp_path_factory, module_fleet_ports) -> Run:
-    return _shared_run("paper-formation", tmp_path_factory, module_fleet_ports)
-
-
-def _followers(run: Run) -> list[int]:
-    return [v.sysid for v in run.scenario.followers]
-
-
-# ------------------------------------------------------------------------------------------------
-# paper-formation: the V forms and holds to the goal
-# ------------------------------------------------------------------------------------------------
-def test_five_vessels_form_the_v_and_keep_it_to_the_goal(formation_run):
-    m = formation_run.metrics
-    assert formation_run.status == 0, formation_run.console[-3000:]
-    assert m["completed"] and m["collisions"] == []
-    # the paper: about 12 minutes (Table 1, Fig. 18); FORM_K = 0.008 forms it in about 10
-    assert m["formation_converged_s"] is not None and 7 * 60 < m["formation_converged_s"] < 14 * 60
-    tolerance = formation_run.scenario.formation.tolerance_m
-    assert all(e is not None and e < tolerance for e in m["formation_error_final_m"].values())
-    assert m["avoidance"] == [] and m["virtual_obstacles"] == []  # open water: nothing to avoid
-
-
-def test_every_follower_got_the_route_and_reports_its_slot_error(formation_run):
-    for sysid in _followers(formation_run):
-        assert formation_run.texts(sysid, "Leader route accepted"), sysid
-        assert formation_run.texts(sysid, "FOLLOW: consensus on")
-    log = mavutil.mavlink_connection(str(formation_run.out / "vessel-3.tlog"), dialect="common")
-    stamps, values = [], []
-    while (msg := log.recv_match(type="NAMED_VALUE_FLOAT")) is not None:
-        if msg.get_srcSystem() == 3 and msg.name == "SLOT_ERR":
-            stamps.append(msg.time_boot_ms / 1000.0)
-            values.append(msg.value)
-    span_s = stamps[-1] - stamps[0]
-    assert span_s > 600.0 and 0.8 <= len(stamps) / span_s <= 1.2  # 1 Hz of simulation time
-    assert values[0] > 1000.0 and values[-1] < formation_run.scenario.formation.tolerance_m
-
-
-def test_no_two_vessels_come_closer_than_the_safety_distance_in_formation(formation_run):
-    assert formation_run.metrics["min_vessel_separation_m"] > SAFETY_DISTANCE_M
-
-
-# ------------------------------------------------------------------------------------------------
-# paper-obstacles: avoid, keep clear, come back
-# ------------------------------------------------------------------------------------------------
-def test_the_followers_in_the_way_avoid_and_keep_clear(obstacles_run):
-    m = obstacles_run.metrics
-    assert obstacles_run.status == 0, obstacles_run.console[-3000:]
-    assert m["completed"] and m["collisions"] == []
-    assert m["avoidance"], "nobody avoided the obstacles"
-    assert {e["sysid"] for e in m["avoidance"]} <= set(_followers(obstacles_run))
-    assert all(e["end_s"] > e["start_s"] for e in m["avoidance"])
-    assert m["min_obstacle_clearance_m"] > 0.0  # nobody inside a collision radius
-    # figure 25: the follower whose slot runs through an obstacle escapes the local minimum
-    assert m["virtual_obstacles"] and {v["sysid"] for v in m["virtual_obstacles"]} <= set(_followers(obstacles_run))
-
-
-def test_the_followers_return_to_their_slots(obstacles_run):
-    m = obstacles_run.metrics
-    assert m["formation_converged_s"] is not None  # the paper: whole again at about 14 min
-    tolerance = obstacles_run.scenario.formation.tolerance_m
-    assert all(e is not None and e < tolerance for e in m["formation_error_final_m"].values())
-    last_episode_end = max(e["end_s"] for e in m["avoidance"])
-    assert m["formation_converged_s"] > last_episode_end - 60.0  # it is the return after the episodes
-
-
-def test_no_two_vessels_come_closer_than_the_safety_distance_round_obstacles(obstacles_run):
-    assert obstacles_run.metrics["min_vessel_separation_m"] > SAFETY_DISTANCE_M
-
-
 # ------------------------------------------------------------------------------------------------
 # the leader, too: an obstacle on its route
 # ------------------------------------------------------------------------------------------------
@@ -190,7 +107,19 @@ def test_the_leader_replans_round_an_obstacle_on_its_route_and_the_followers_get
     assert len(replans) == 1, run.texts(1, "")
     for sysid in (2, 3):  # the first route and the re-planned one, both over the peer link
         assert len(run.texts(sysid, "Leader route accepted")) == 2, run.texts(sysid, "")
+        assert run.texts(sysid, "FOLLOW: consensus on")
     assert m["min_vessel_separation_m"] > SAFETY_DISTANCE_M
+    # each follower's slot error, in its telemetry at 1 Hz of simulation time
+    log = mavutil.mavlink_connection(str(run.out / "vessel-3.tlog"), dialect="common")
+    stamps, values = [], []
+    while (msg := log.recv_match(type="NAMED_VALUE_FLOAT")) is not None:
+        if msg.get_srcSystem() == 3 and msg.name == "SLOT_ERR":
+            stamps.append(msg.time_boot_ms / 1000.0)
+            values.append(msg.value)
+    log.close()
+    span_s = stamps[-1] - stamps[0]
+    assert span_s > 200.0 and 0.8 <= len(stamps) / span_s <= 1.2
+    assert values[0] > 300.0 and min(values) < run.scenario.formation.tolerance_m  # it came to its slot
 
 
 # ------------------------------------------------------------------------------------------------
