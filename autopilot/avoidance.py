@@ -652,12 +652,14 @@ def sectors_to_points(
     _require(math.isfinite(increment_deg) and increment_deg > 0.0, f"increment_deg must be > 0, got {increment_deg!r}")
     _require(math.isfinite(max_range_m) and max_range_m > 0.0, f"max_range_m must be > 0, got {max_range_m!r}")
     own = _xy(own_xy_m, "own_xy_m")
-    bearing = np.radians(angle_offset_deg + increment_deg * np.arange(len(d)))
+    with np.errstate(invalid="ignore"):
+        seen = np.nonzero((d < max_range_m) & (d >= min_range_m))[0]  # NaN and inf compare False
+    if len(seen) == 0:  # the usual case in open water: nothing in range
+        return np.zeros((0, 2))
+    bearing = np.radians(angle_offset_deg + increment_deg * seen)
     if not frame_north_aligned:
         bearing = bearing + heading_rad
-    with np.errstate(invalid="ignore"):
-        seen = np.isfinite(d) & (d < max_range_m) & (d >= min_range_m)
-    return own + d[seen, None] * np.column_stack((np.sin(bearing[seen]), np.cos(bearing[seen])))
+    return own + d[seen, None] * np.column_stack((np.sin(bearing), np.cos(bearing)))
 
 
 #: Up to this many points (a few objects in a scan) are clustered with a pairwise table (n^3/log n

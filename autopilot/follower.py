@@ -170,7 +170,8 @@ class Follower:
     def step(self, *, nav: NavState, peers: PeerTable, obstacles: Obstacles) -> FollowOutput:
         """The set-point for this navigation state (see the module's list)."""
         now = nav.time_s
-        fresh = {s: p for s, p in peers.fresh(now, self.params["PEER_TIMEOUT_S"]).items() if s != self.sysid}
+        fresh = peers.fresh(now, self.params["PEER_TIMEOUT_S"])
+        fresh.pop(self.sysid, None)
         leader = self.leader_estimate(now, fresh)
         choice = choose_formation_source(listens_to=self.listens_to, fresh_sysids=fresh,
                                          leader_sysid=self.leader_sysid,

@@ -159,14 +159,16 @@ def _check_positive(name: str, value: float) -> None:
 
 def _xy(value: ArrayLike, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
-    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+    # element-wise math.isfinite: a tenth of np.all(np.isfinite(...))'s cost on two numbers
+    if arr.shape != (2,) or not (math.isfinite(arr[0]) and math.isfinite(arr[1])):
         raise ValueError(f"{name} must be a finite (east, north) pair, got {value!r}")
     return arr
 
 
 def _xy_rows(value: ArrayLike, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float).reshape(-1, 2) if np.size(value) else np.zeros((0, 2))
-    if not np.all(np.isfinite(arr)):
+    arr = np.asarray(value, dtype=float)
+    arr = arr.reshape(-1, 2) if arr.size else np.zeros((0, 2))
+    if not np.isfinite(arr).all():
         raise ValueError(f"{name} must hold finite (east, north) pairs, got {value!r}")
     return arr
 
