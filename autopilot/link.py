@@ -7,6 +7,13 @@ A datagram that is not valid MAVLink is counted and dropped, never raised. UDP k
 boundaries, so the parser is reset after every datagram: a truncated frame cannot poison the
 next one.
 
+Decoding: a datagram holds whole frames, so it is cut into frames at their length fields and
+each unsigned frame of a known message is checked (CRC with the message's CRC_EXTRA) and
+unpacked with pymavlink's own message class and struct (:func:`decode_datagram`), the same
+message object pymavlink's ``decode`` builds, in about a third of the time of its byte-by-byte
+``parse_buffer``; anything else (a signed frame, an unknown message id, a bad length or CRC,
+bytes that are not MAVLink) goes to ``parse_buffer`` with robust parsing, as before.
+
 Receiving: each wake of the event loop reads every datagram queued on the socket (up to
 :data:`MAX_DATAGRAMS_PER_WAKE`), in order, so a burst costs one loop iteration rather than one
 per datagram. An endpoint opened with ``wake_interval_s`` > 0 is woken at most once per that
@@ -26,6 +33,7 @@ big-endian timestamp in microseconds since the Unix epoch, then the raw frame.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import socket
 import struct
@@ -36,6 +44,15 @@ from pathlib import Path
 from typing import BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
+
+try:  # pymavlink's own choice of CRC (autopilot.link needs no more than pymavlink does)
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # pragma: no cover - pymavlink falls back to its pure-Python CRC too
+    def _crc16(data: bytes, initial: int = 0xFFFF) -> int:
+        crc = mavlink.x25crc()
+        crc.crc = initial
+        crc.accumulate(data)
+        return crc.crc
 
 Address = tuple[str, int]
 MessageHandler = Callable[[mavlink.MAVLink_message, Address], None]
@@ -48,6 +65,96 @@ MAX_DATAGRAM_BYTES = 65_535
 #: Receive buffer asked for by an endpoint woken at intervals, which must hold an interval's
 #: traffic (the kernel caps it at net.core.rmem_max), bytes.
 PACED_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+
+
+_MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1
+_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
+_HEADER_LEN_V2 = 10
+_CRC_LEN = 2
+
+
+@dataclass(frozen=True)
+class _DecodePlan:
+    """How to build one message type from its unpacked payload: the message class, its struct,
+    CRC_EXTRA, and per constructor argument the index of its first item in the unpacked tuple
+    and its item count (0: a scalar, 1: a char field, n > 1: an array), as pymavlink's
+    ``MAVLink.decode`` orders them."""
+
+    msgtype: type
+    unpacker: struct.Struct
+    crc_extra: bytes
+    fields: tuple[tuple[int, int], ...]
+
+
+@functools.cache
+def _decode_plan(msgid: int) -> _DecodePlan | None:
+    msgtype = mavlink.mavlink_map.get(msgid)
+    if msgtype is None:
+        return None
+    lengths = msgtype.lengths
+    fields = []
+    for i, order in enumerate(msgtype.orders):
+        tip = sum(lengths[:order])
+        if msgtype.fieldtypes[i] == "char":
+            fields.append((tip, 1))
+        else:
+            fields.append((tip, lengths[order] if lengths[order] > 1 else 0))
+    return _DecodePlan(msgtype=msgtype, unpacker=msgtype.unpacker, crc_extra=bytes((msgtype.crc_extra,)),
+                       fields=tuple(fields))
+
+
+def decode_datagram(data: bytes) -> list[mavlink.MAVLink_message] | None:
+    """The messages of a datagram of whole, unsigned MAVLink 1/2 frames of known messages with
+    good CRCs, as pymavlink's ``MAVLink.decode`` builds them (same class, fields, header,
+    ``get_msgbuf()``, ``get_crc()``); None if anything in it is not that (the caller then
+    parses it the slow, robust way)."""
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        magic = data[i]
+        if magic == _MAGIC_V2:
+            if i + _HEADER_LEN_V2 + _CRC_LEN > n or data[i + 2]:  # too short, or signed/unknown flags
+                return None
+            mlen = data[i + 1]
+            header_len = _HEADER_LEN_V2
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            seq, src, comp = data[i + 4], data[i + 5], data[i + 6]
+        elif magic == _MAGIC_V1:
+            if i + _HEADER_LEN_V1 + _CRC_LEN > n:
+                return None
+            mlen = data[i + 1]
+            header_len = _HEADER_LEN_V1
+            seq, src, comp, msgid = data[i + 2], data[i + 3], data[i + 4], data[i + 5]
+        else:
+            return None
+        end = i + header_len + mlen + _CRC_LEN
+        plan = _decode_plan(msgid)
+        if end > n or plan is None:
+            return None
+        frame = data[i:end]
+        crc = frame[-2] | frame[-1] << 8
+        if _crc16(frame[1:-2] + plan.crc_extra) != crc:
+            return None
+        payload = frame[header_len:-2]
+        size = plan.unpacker.size
+        if mlen < size:
+            payload += bytes(size - mlen)  # MAVLink 2 trims trailing zeros
+        elif mlen > size:
+            payload = payload[:size]  # fields of a newer dialect: not ours
+        t = plan.unpacker.unpack(payload)
+        args = [t[tip] if count == 0 else (t[tip].rstrip(b"\x00") if count == 1 else list(t[tip:tip + count]))
+                for tip, count in plan.fields]
+        try:
+            msg = plan.msgtype(*args)
+        except Exception:  # as pymavlink's decode: a payload its class refuses is bad data
+            return None
+        msg._msgbuf = bytearray(frame)
+        msg._payload = frame[6:-2]
+        msg._crc = crc
+        msg._header = mavlink.MAVLink_header(msgid, 0, frame[3] if magic == _MAGIC_V2 else 0, mlen, seq, src, comp)
+        out.append(msg)
+        i = end
+    return out
 
 
 class TlogWriter:
@@ -254,12 +361,14 @@ class MavEndpoint(asyncio.DatagramProtocol):
     def _handle_datagram(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
-        try:
-            msgs = self.mav.parse_buffer(data) or []
-        except Exception:  # pymavlink raises a few non-MAVError types on hostile input
-            msgs = None
-        finally:
-            self._reset_parser()
+        msgs = decode_datagram(data) if self.mav.signing.secret_key is None else None
+        if msgs is None:
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # pymavlink raises a few non-MAVError types on hostile input
+                msgs = None
+            finally:
+                self._reset_parser()
         if msgs is None:
             self.stats.invalid_datagrams += 1
             return
@@ -285,11 +394,18 @@ class MavEndpoint(asyncio.DatagramProtocol):
         self.mav.have_prefix_error = False
 
     # -- sending ------------------------------------------------------------------------------
+    def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        """The frame of ``msg`` with this endpoint's next sequence number (pymavlink's ``pack``
+        uses ``mav.seq`` but, unlike its ``MAVLink.send``, does not advance it)."""
+        frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return frame
+
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
         """Encode ``msg`` (an ``mavlink.MAVLink_*_message``) and send it to ``addr``, else the
         default remote, else whoever sent last. Without a destination nothing is sent."""
         dest = addr or self.default_remote or self.last_remote
-        frame = msg.pack(self.mav)
+        frame = self._pack(msg)
         if dest is None or self._transport is None:
             return
         self._transport.sendto(frame, dest)
@@ -304,7 +420,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
         (a receiver's parser returns them in order, as it does for ArduPilot's batched UDP
         output): one system call and one wake-up of the receiver instead of one per message."""
         dest = addr or self.default_remote or self.last_remote
-        frames = [msg.pack(self.mav) for msg in msgs]
+        frames = [self._pack(msg) for msg in msgs]
         if dest is None or self._transport is None or not frames:
             return
         datagram = b"".join(frames)
@@ -320,7 +436,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
         """Encode once (one sequence number, as a broadcast) and send to every address."""
         if self._transport is None or not addrs:
             return
-        frame = msg.pack(self.mav)
+        frame = self._pack(msg)
         for dest in addrs:
             self._transport.sendto(frame, dest)
         self.stats.messages_out += len(addrs)

@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import asyncio
 import math
+import random
 import socket
 import struct
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.link import MavEndpoint, TlogWriter, parse_udp_url
+from autopilot.link import MavEndpoint, TlogWriter, decode_datagram, parse_udp_url
 
 
 def _heartbeat(ep: MavEndpoint) -> mavlink.MAVLink_message:
@@ -147,3 +151,82 @@ def test_parse_udp_url(url, expected):
 def test_parse_udp_url_rejects(url):
     with pytest.raises(ValueError, match="udpin"):
         parse_udp_url(url)
+
+
+# -- the fast decoder: the same messages as pymavlink's parser -----------------------------------
+_INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 32767), "uint16_t": (0, 65535),
+               "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+               "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255)}
+
+
+def _random_message(msgtype, rng):
+    """A message of ``msgtype`` with random field values (finite floats, ASCII text);
+    ``rng`` a ``random.Random``."""
+    args = []
+    for i, ftype in enumerate(msgtype.fieldtypes):  # constructor order; array lengths are in wire order
+        n = msgtype.array_lengths[msgtype.orders[i]]
+
+        def one():
+            if ftype in ("float", "double"):
+                return float(np.float32(rng.uniform(-1e6, 1e6)))
+            lo, hi = _INT_RANGES[ftype]
+            return rng.randint(lo, hi)
+        if ftype == "char":
+            args.append(bytes(rng.randint(32, 126) for _ in range(rng.randint(0, max(n, 1)))))
+        elif n:
+            args.append([one() for _ in range(n)])
+        else:
+            args.append(one())
+    return msgtype(*args)
+
+
+@settings(max_examples=300, deadline=None)
+@given(msgid=st.sampled_from(sorted(mavlink.mavlink_map)), seed=st.integers(0, 2**32 - 1),
+       v1=st.booleans(), seq=st.integers(0, 255))
+def test_the_fast_decoder_builds_what_pymavlink_builds(msgid, seed, v1, seq):
+    msgtype = mavlink.mavlink_map[msgid]
+    rng = random.Random(seed)
+    mav = mavlink.MAVLink(None, srcSystem=rng.randint(1, 254), srcComponent=rng.randint(0, 255))
+    mav.seq = seq
+    v1 = v1 and msgid < 256  # MAVLink 1 carries only 8-bit message ids
+    frames = [_random_message(msgtype, rng).pack(mav, force_mavlink1=v1) for _ in range(2)]
+    data = b"".join(frames)
+    fast = decode_datagram(data)
+    slow = mavlink.MAVLink(None).parse_buffer(data)
+    assert fast is not None and len(fast) == len(slow) == 2
+    for a, b in zip(fast, slow):
+        assert type(a) is type(b)
+        assert a.to_dict() == b.to_dict()
+        assert a.get_msgbuf() == b.get_msgbuf() and a.get_crc() == b.get_crc() and a.get_payload() == b.get_payload()
+        assert vars(a.get_header()) == vars(b.get_header())
+
+
+def test_the_fast_decoder_leaves_what_it_does_not_know_to_pymavlink():
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = mav.heartbeat_encode(1, 2, 3, 4, 5).pack(mav)
+    bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
+    unknown_id = bytes([0xFD, 0, 0, 0, 0, 1, 1, 0x39, 0x30, 0, 0, 0])
+    mav.signing.secret_key = bytes(32)
+    mav.signing.sign_outgoing = True
+    signed = mav.heartbeat_encode(1, 2, 3, 4, 5).pack(mav)
+    for data in (bad_crc, good[:-3], good + b"\x00", unknown_id, good + signed, b"garbage"):
+        assert decode_datagram(data) is None
+    assert [m.get_type() for m in decode_datagram(good + good)] == ["HEARTBEAT", "HEARTBEAT"]
+
+
+def test_each_message_sent_has_the_next_sequence_number():
+    async def run():
+        seqs = []
+        rx = await MavEndpoint.open(sysid=9, on_message=lambda m, a: seqs.append(m.get_seq()))
+        tx = await MavEndpoint.open(sysid=1)
+        tx.mav.seq = 254
+        tx.send(_heartbeat(tx), rx.local_addr)
+        tx.send_together([_heartbeat(tx), _heartbeat(tx)], rx.local_addr)
+        tx.send_to_all(_heartbeat(tx), [rx.local_addr, rx.local_addr])  # a broadcast: one number
+        await _until(lambda: len(seqs) == 5)
+        for ep in (tx, rx):
+            ep.close()
+            await ep.wait_closed()
+        return seqs
+
+    assert asyncio.run(run()) == [254, 255, 0, 1, 1]
