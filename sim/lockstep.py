@@ -25,7 +25,8 @@ Each step k, at t_k = k * step_s:
    restarted process); a process that only sends heartbeats, or whose answers always come a
    step late, is not waited for again. With no live vessel at all,
    steps go no faster than real time, so a stopped fleet does not race ahead;
-3. integrate the world to t_{k+1} and detect collisions.
+3. integrate the world to t_{k+1}; its collisions and clearances are checked, and its
+   trajectory rows written, right after its frames are sent (while the autopilots work).
 
 ``speedup`` paces steps to that many times the wall clock (if the processes fall behind by more
 than half a second the schedule restarts from now instead of bursting); ``None`` (``max``) goes
@@ -108,16 +109,17 @@ class LockstepParams:
 
 
 #: the phases of a step, in order, as :class:`StepTiming` splits it
-STEP_PHASES = ("pace", "sense", "record", "send", "wait_replies", "integrate")
+STEP_PHASES = ("pace", "sense", "send", "check", "wait_replies", "integrate")
 
 
 @dataclass(kw_only=True)
 class StepTiming:
     """Where the simulator's time goes while stepping, summed over the steps, in seconds of
     wall time (``time.perf_counter``) and of this thread's CPU (``time.thread_time``), per
-    phase of :data:`STEP_PHASES`: pacing, sensing (scans and nav states), recording
-    trajectory rows, encoding and sending the frames, waiting for the replies (the CPU spent
-    in it is the receiving: the replies' decoding and handling), integrating the world.
+    phase of :data:`STEP_PHASES`: pacing, sensing (scans and nav states), encoding and sending
+    the frames, checking the instant's collisions and clearances and recording its trajectory
+    rows (while the autopilots work on the frames), waiting for the replies (the CPU spent in
+    it is the receiving: the replies' decoding and handling), integrating the world.
     Wall time beyond CPU time in a phase of its own work is time the process waited for a
     core. Per vessel: the reply latency (frame sent to its HIL_ACTUATOR_CONTROLS received)
     and how often it was the last to answer (the one the step waited for)."""
@@ -294,7 +296,9 @@ class LockstepSimulator:
                     self.stopped_by = "duration"
                     break
                 await self._step_once(trajectory)
-            if self._last_recorded_step != self.world.steps:  # the final state, on a clean stop
+            for c in self.world.check_contacts():  # the final state, on a clean stop
+                self._collision(c)
+            if self._last_recorded_step != self.world.steps:
                 self._record(trajectory, self.world.nav_states())
         finally:
             stop.set()
@@ -328,6 +332,9 @@ class LockstepSimulator:
                 pass
 
     async def _step_once(self, trajectory: TrajectoryWriter) -> None:
+        """One step: the frames of this instant out first, then (while the autopilots work on
+        them) its collisions, clearances and trajectory rows, then the replies, then the world
+        to the next instant."""
         world = self.world
         t_s = world.time_s
         live = {s for s, link in self.links.items() if link.live}
@@ -339,9 +346,6 @@ class LockstepSimulator:
         else:
             scans, navs = world.scan_ranges_m(), world.nav_states()
         marks.append((time.perf_counter(), time.thread_time()))
-        if world.steps % self._record_every_steps == 0:
-            self._record(trajectory, navs)
-        marks.append((time.perf_counter(), time.thread_time()))
         if time_usec_of(t_s) != self._awaited_usec:
             self._answered_now = set()
         self._awaited_usec = time_usec_of(t_s)
@@ -350,6 +354,11 @@ class LockstepSimulator:
         self._send_frames(scans, navs, skip=self._answered_now)
         self._sent_at = time.perf_counter()
         marks.append((self._sent_at, time.thread_time()))
+        for c in world.check_contacts():
+            self._collision(c)
+        if world.steps % self._record_every_steps == 0:
+            self._record(trajectory, navs)
+        marks.append((time.perf_counter(), time.thread_time()))
         if self._waiting:
             try:
                 async with asyncio.timeout(self.params.reply_timeout_s):
@@ -360,8 +369,7 @@ class LockstepSimulator:
             await asyncio.sleep(0)  # let datagrams and signals in
         self._waiting = set()
         marks.append((time.perf_counter(), time.thread_time()))
-        for c in world.step():
-            self._collision(c)
+        world.advance()
         marks.append((time.perf_counter(), time.thread_time()))
         self.timing.add_step(marks)
 

@@ -135,12 +135,28 @@ class World:
 
     def step(self) -> list[Collision]:
         """Integrate every vessel by ``step_s`` and return the collisions that began."""
+        self.advance()
+        return self.check_contacts()
+
+    def advance(self) -> None:
+        """Integrate every vessel by ``step_s`` and locate it on the chart (all the sensor and
+        the nav states need); the new instant's collisions and clearances wait for
+        :meth:`check_contacts` (the simulator checks while the autopilots work)."""
         self.state = step_vessel(
             self.state, rudder_cmd=self.rudder_cmd, throttle_cmd=self.throttle_cmd,
             current_xy_mps=self.current_xy_mps, params=self.params, dt_s=self.step_s,
         )
         self.steps += 1
-        return self._check()
+        self._fix = self.land.locate(self.xy_m)
+        self._contacts_checked = False
+
+    def check_contacts(self) -> list[Collision]:
+        """The collisions that began at this instant (their episodes start now), with the
+        clearances updated; once per instant (again, it returns no collision)."""
+        if self._contacts_checked:
+            return []
+        self._contacts_checked = True
+        return self._contacts_now()
 
     # -- what the vessels are told ------------------------------------------------------------
     @property
@@ -201,8 +217,14 @@ class World:
         return rows
 
     def _check(self) -> list[Collision]:
-        """Find contacts now; new ones start collision episodes; update the clearances."""
-        self._fix = fix = self.land.locate(self.xy_m)
+        """Locate the vessels, find contacts now; new ones start collision episodes; update the
+        clearances."""
+        self._fix = self.land.locate(self.xy_m)
+        self._contacts_checked = True
+        return self._contacts_now()
+
+    def _contacts_now(self) -> list[Collision]:
+        fix = self._fix
         xy = fix.xy_m
         now: set[tuple[int, str]] = set()
         obstacle_gap = np.hypot(xy[:, None, 0] - self.obstacle_xy_m[None, :, 0],

@@ -171,7 +171,7 @@ def test_lockstep_with_a_late_joiner_that_dies_and_rejoins(fleet_ports, tmp_path
     assert summary["sim_time_s"] == pytest.approx(summary["steps"] * 0.1)
     timing = summary["timing"]  # where the stepping's wall time went, and the link's counters
     assert timing["steps"] == summary["steps"] and timing["wall_s"]["wait_replies"] > 0
-    assert 0 < timing["cpu_s"]["integrate"] <= timing["wall_s"]["integrate"] * 1.01 + 0.01
+    assert 0 < timing["cpu_s"]["check"] <= timing["wall_s"]["check"] * 1.01 + 0.01
     assert set(timing["reply_latency_mean_ms"]) <= {"1", "2", "3"} and timing["last_to_answer"]
     link = summary["link"]
     assert link["datagrams_out"] >= summary["steps"] and link["bytes_in"] > 0

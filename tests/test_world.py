@@ -203,3 +203,23 @@ def test_trajectory_and_event_files(tmp_path, write_scenario):
     assert json.loads((tmp_path / "sim-events.jsonl").read_text()) == {
         "kind": "collision", "sysid": 2, "with": "obstacle 1", "t_s": 1.5}
     log.close()
+
+
+def test_advance_then_check_contacts_is_a_step(write_scenario):
+    """The simulator integrates (advance) before it sends, and checks the instant's contacts
+    after: the same collisions and clearances as step(), each instant checked once."""
+    text = LEADER_NORTH + """
+        [[obstacles]]
+        xy_m = [0.0, 250.0]
+        collision_radius_m = 40.0
+    """
+    stepped, split = World(_scenario(write_scenario, text)), World(_scenario(write_scenario, text))
+    events_a, events_b = [], []
+    while stepped.time_s < 40.0:
+        events_a += stepped.step()
+        split.advance()
+        events_b += split.check_contacts()
+        assert split.check_contacts() == []  # once per instant
+        assert np.array_equal(stepped.scan_ranges_m(), split.scan_ranges_m())
+    assert events_a == events_b and [e.with_ for e in events_a] == ["obstacle 1"]
+    assert stepped.min_obstacle_clearance_m == split.min_obstacle_clearance_m < 0
