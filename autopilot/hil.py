@@ -80,9 +80,27 @@ def encode_hil_state(
     water_speed_mps: float,
     geo: GeoOrigin,
 ) -> mavlink.MAVLink_hil_state_quaternion_message:
+    return mav.hil_state_quaternion_encode(*hil_state_args(
+        time_s=time_s, xy_m=xy_m, heading_rad=heading_rad, vel_xy_mps=vel_xy_mps, yaw_rate_radps=yaw_rate_radps,
+        water_speed_mps=water_speed_mps, geo=geo))
+
+
+def hil_state_args(
+    *,
+    time_s: float,
+    xy_m: tuple[float, float],
+    heading_rad: float,
+    vel_xy_mps: tuple[float, float],
+    yaw_rate_radps: float,
+    water_speed_mps: float,
+    geo: GeoOrigin,
+) -> tuple:
+    """HIL_STATE_QUATERNION's constructor arguments (MAVLink units) for this state: for
+    :func:`encode_hil_state`, or for :meth:`autopilot.link.MavEndpoint.send_args_together`,
+    which frames them without building the message object."""
     lat_deg, lon_deg = geo.to_latlon_deg(xy_m[0], xy_m[1])
     half = 0.5 * heading_rad
-    return mav.hil_state_quaternion_encode(
+    return (
         time_usec_of(time_s),
         [math.cos(half), 0.0, 0.0, math.sin(half)],
         0.0, 0.0, float(yaw_rate_radps),
@@ -131,14 +149,27 @@ def encode_obstacle_distance(
 ) -> mavlink.MAVLink_obstacle_distance_message:
     """``distances_m``: 72 sector ranges, metres, north-aligned from bearing 0; ``inf`` (or
     anything beyond ``max_range_m``) is nothing there, ``nan`` unknown."""
+    return mav.obstacle_distance_encode(*obstacle_distance_args(
+        time_s=time_s, distances_m=distances_m, max_range_m=max_range_m, min_range_m=min_range_m))
+
+
+def obstacle_distance_args(
+    *, time_s: float, distances_m: np.ndarray, max_range_m: float, min_range_m: float = 1.0
+) -> tuple:
+    """OBSTACLE_DISTANCE's constructor arguments (cm) for a scan, as :func:`encode_obstacle_distance`
+    takes it: for it, or for :meth:`autopilot.link.MavEndpoint.send_args_together`."""
     max_cm = int(round(max_range_m * 100.0))
     d = np.asarray(distances_m, dtype=float)
-    # np.minimum/np.maximum and tolist(): the same values as np.clip and a list of int(), 4x faster
-    # (the simulator encodes one of these per vessel per step)
-    cm = np.where(np.isnan(d), UNKNOWN_CM,
-                  np.where(d > max_range_m, max_cm + 1, np.minimum(np.maximum(np.round(d * 100.0), 0), max_cm)))
-    return mav.obstacle_distance_encode(
-        time_usec_of(time_s), mavlink.MAV_DISTANCE_SENSOR_RADAR, cm.astype(np.int64).tolist(),
+    if d.min() > max_range_m:  # nothing in range anywhere (a NaN fails this test): the usual scan
+        cm = [max_cm + 1] * SECTOR_COUNT
+    else:
+        # np.minimum/np.maximum and tolist(): the same values as np.clip and a list of int(), 4x
+        # faster (the simulator encodes one of these per vessel per step)
+        cm = np.where(np.isnan(d), UNKNOWN_CM,
+                      np.where(d > max_range_m, max_cm + 1,
+                               np.minimum(np.maximum(np.round(d * 100.0), 0), max_cm))).astype(np.int64).tolist()
+    return (
+        time_usec_of(time_s), mavlink.MAV_DISTANCE_SENSOR_RADAR, cm,
         int(SECTOR_INCREMENT_DEG), int(round(min_range_m * 100.0)), max_cm,
         SECTOR_INCREMENT_DEG, 0.0, mavlink.MAV_FRAME_GLOBAL,
     )

@@ -103,6 +103,33 @@ def _decode_plan(msgid: int) -> _DecodePlan | None:
                        fields=tuple(fields))
 
 
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def frame_of(mav: mavlink.MAVLink, msgtype: type, args: tuple | list) -> bytes:
+    """The unsigned MAVLink 2 frame of ``msgtype(*args)`` with ``mav``'s sequence number and
+    identity, byte for byte what ``msgtype(*args).pack(mav)`` gives (payload packed with the
+    class's own struct in its wire order, trailing zeros trimmed, CRC with its CRC_EXTRA),
+    without building the message object; ``mav.seq`` is not advanced."""
+    wire: list = [None] * len(args)
+    for i, order in enumerate(msgtype.orders):
+        wire[order] = args[i]
+    flat: list = []
+    for value in wire:
+        if isinstance(value, list):
+            flat.extend(value)
+        else:
+            flat.append(value)
+    payload = msgtype.unpacker.pack(*flat)
+    payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trims trailing zeros (keeps one byte)
+    msgid = msgtype.id
+    header = _HEADER_V2.pack(_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                             msgid & 0xFFFF, msgid >> 16)
+    body = header + payload
+    return body + _CRC.pack(_crc16(body[1:] + bytes((msgtype.crc_extra,))))
+
+
 def decode_datagram(data: bytes) -> list[mavlink.MAVLink_message] | None:
     """The messages of a datagram of whole, unsigned MAVLink 1/2 frames of known messages with
     good CRCs, as pymavlink's ``MAVLink.decode`` builds them (same class, fields, header,
@@ -421,6 +448,30 @@ class MavEndpoint(asyncio.DatagramProtocol):
         output): one system call and one wake-up of the receiver instead of one per message."""
         dest = addr or self.default_remote or self.last_remote
         frames = [self._pack(msg) for msg in msgs]
+        if dest is None or self._transport is None or not frames:
+            return
+        datagram = b"".join(frames)
+        self._transport.sendto(datagram, dest)
+        self.stats.messages_out += len(frames)
+        self.stats.datagrams_out += 1
+        self.stats.bytes_out += len(datagram)
+        if self._tlog is not None:
+            for frame in frames:
+                self._tlog.write(frame)
+
+    def send_args_together(self, items: list[tuple[type, tuple | list]], addr: Address | None = None) -> None:
+        """As :meth:`send_together`, for messages given as (message class, constructor
+        arguments): framed by :func:`frame_of` without building the message objects (the
+        simulator's two HIL messages per vessel per step). Unsigned only: an endpoint that signs
+        builds the messages and packs them as :meth:`send_together` does."""
+        if self.mav.signing.sign_outgoing:
+            self.send_together([msgtype(*args) for msgtype, args in items], addr)
+            return
+        dest = addr or self.default_remote or self.last_remote
+        frames = []
+        for msgtype, args in items:
+            frames.append(frame_of(self.mav, msgtype, args))
+            self.mav.seq = (self.mav.seq + 1) % 256
         if dest is None or self._transport is None or not frames:
             return
         datagram = b"".join(frames)

@@ -58,7 +58,7 @@ from typing import Any, TextIO
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.hil import decode_actuators, encode_hil_state, encode_obstacle_distance, time_usec_of
+from autopilot.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
 from autopilot.link import Address, MavEndpoint
 from autopilot.ports import FleetPorts
 from sim.world import EventLog, TrajectoryWriter, World
@@ -395,11 +395,12 @@ class LockstepSimulator:
             if addr is None or sysid in skip:
                 continue
             nav = navs[sysid]
-            ep.send_together([
-                encode_obstacle_distance(ep.mav, time_s=nav.time_s, distances_m=scans[i], max_range_m=range_m),
-                encode_hil_state(ep.mav, time_s=nav.time_s, xy_m=nav.xy_m, heading_rad=nav.heading_rad,
-                                 vel_xy_mps=nav.vel_xy_mps, yaw_rate_radps=nav.yaw_rate_radps,
-                                 water_speed_mps=nav.water_speed_mps, geo=geo),
+            ep.send_args_together([  # framed without building message objects: the hottest encoding
+                (mavlink.MAVLink_obstacle_distance_message, obstacle_distance_args(
+                    time_s=nav.time_s, distances_m=scans[i], max_range_m=range_m)),
+                (mavlink.MAVLink_hil_state_quaternion_message, hil_state_args(
+                    time_s=nav.time_s, xy_m=nav.xy_m, heading_rad=nav.heading_rad, vel_xy_mps=nav.vel_xy_mps,
+                    yaw_rate_radps=nav.yaw_rate_radps, water_speed_mps=nav.water_speed_mps, geo=geo)),
             ], addr)
 
     def _missed(self, sysids: list[int], t_s: float) -> None:

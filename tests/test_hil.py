@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.geo import GeoOrigin
 from autopilot.hil import (
     decode_actuators, decode_hil_state, decode_obstacle_distance, encode_actuators,
-    encode_hil_state, encode_obstacle_distance,
+    encode_hil_state, encode_obstacle_distance, hil_state_args, obstacle_distance_args,
 )
 
 GEO = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
@@ -54,3 +54,24 @@ def test_obstacle_distance_round_trip():
     assert np.isinf(scan.distances_m[0])
     assert scan.increment_deg == 5.0 and scan.angle_offset_deg == 0.0 and scan.north_aligned
     assert scan.max_range_m == 200.0
+
+
+@pytest.mark.parametrize("scan", [
+    np.full(72, np.inf),  # nothing in range: the usual scan
+    np.r_[np.full(70, np.inf), 123.45, np.nan],  # something, and an unknown sector
+    np.r_[np.full(71, 250.0), -3.0],  # beyond the range, and a negative range
+])
+def test_the_simulators_frames_are_the_messages_frames(scan):
+    """What the simulator sends (constructor arguments framed by autopilot.link.frame_of) is
+    byte for byte the pack of encode_obstacle_distance / encode_hil_state."""
+    from autopilot.link import frame_of
+
+    mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
+    mav.seq = 200
+    args = obstacle_distance_args(time_s=3.2, distances_m=scan, max_range_m=200.0)
+    assert frame_of(mav, mavlink.MAVLink_obstacle_distance_message, args) == encode_obstacle_distance(
+        mav, time_s=3.2, distances_m=scan, max_range_m=200.0).pack(mav)
+    state = dict(time_s=3.2, xy_m=(4321.5, -987.25), heading_rad=-2.0, vel_xy_mps=(-3.5, 6.25), yaw_rate_radps=0.02,
+                 water_speed_mps=7.5, geo=GEO)
+    assert frame_of(mav, mavlink.MAVLink_hil_state_quaternion_message, hil_state_args(**state)) == encode_hil_state(
+        mav, **state).pack(mav)

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.link import MavEndpoint, TlogWriter, decode_datagram, parse_udp_url
+from autopilot.link import MavEndpoint, TlogWriter, decode_datagram, frame_of, parse_udp_url
 
 
 def _heartbeat(ep: MavEndpoint) -> mavlink.MAVLink_message:
@@ -159,9 +159,9 @@ _INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-32768, 3
                "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255)}
 
 
-def _random_message(msgtype, rng):
-    """A message of ``msgtype`` with random field values (finite floats, ASCII text);
-    ``rng`` a ``random.Random``."""
+def _random_args(msgtype, rng) -> list:
+    """Constructor arguments of ``msgtype`` with random field values (finite floats, ASCII
+    text); ``rng`` a ``random.Random``."""
     args = []
     for i, ftype in enumerate(msgtype.fieldtypes):  # constructor order; array lengths are in wire order
         n = msgtype.array_lengths[msgtype.orders[i]]
@@ -177,7 +177,11 @@ def _random_message(msgtype, rng):
             args.append([one() for _ in range(n)])
         else:
             args.append(one())
-    return msgtype(*args)
+    return args
+
+
+def _random_message(msgtype, rng):
+    return msgtype(*_random_args(msgtype, rng))
 
 
 @settings(max_examples=300, deadline=None)
@@ -230,3 +234,37 @@ def test_each_message_sent_has_the_next_sequence_number():
         return seqs
 
     assert asyncio.run(run()) == [254, 255, 0, 1, 1]
+
+
+@settings(max_examples=200, deadline=None)
+@given(msgid=st.sampled_from(sorted(mavlink.mavlink_map)), seed=st.integers(0, 2**32 - 1), seq=st.integers(0, 255))
+def test_frame_of_is_what_pymavlink_packs(msgid, seed, seq):
+    msgtype = mavlink.mavlink_map[msgid]
+    rng = random.Random(seed)
+    mav = mavlink.MAVLink(None, srcSystem=rng.randint(1, 254), srcComponent=rng.randint(0, 255))
+    mav.seq = seq
+    args = _random_args(msgtype, rng)
+    assert frame_of(mav, msgtype, args) == msgtype(*args).pack(mav)
+    assert mav.seq == seq  # frame_of leaves the numbering to its caller
+
+
+def test_send_args_together_sends_what_send_together_sends():
+    async def run():
+        got = []
+        rx = await MavEndpoint.open(sysid=9, on_message=lambda m, a: got.append(m))
+        tx = await MavEndpoint.open(sysid=250)
+        items = [(mavlink.MAVLink_heartbeat_message, (1, 2, 3, 4, 5, 3)),
+                 (mavlink.MAVLink_system_time_message, (123456789, 42))]
+        tx.send_args_together(items, rx.local_addr)
+        tx.send_together([msgtype(*args) for msgtype, args in items], rx.local_addr)
+        await _until(lambda: len(got) == 4)
+        stats = tx.stats
+        for ep in (tx, rx):
+            ep.close()
+            await ep.wait_closed()
+        return got, stats
+
+    got, stats = asyncio.run(run())
+    assert [m.to_dict() for m in got[:2]] == [m.to_dict() for m in got[2:]]
+    assert [m.get_seq() for m in got] == [0, 1, 2, 3]
+    assert (stats.datagrams_out, stats.messages_out) == (2, 4)
