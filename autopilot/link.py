@@ -446,18 +446,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
         """Encode ``msgs`` in order (one sequence number each) and send them in ONE datagram
         (a receiver's parser returns them in order, as it does for ArduPilot's batched UDP
         output): one system call and one wake-up of the receiver instead of one per message."""
-        dest = addr or self.default_remote or self.last_remote
-        frames = [self._pack(msg) for msg in msgs]
-        if dest is None or self._transport is None or not frames:
-            return
-        datagram = b"".join(frames)
-        self._transport.sendto(datagram, dest)
-        self.stats.messages_out += len(frames)
-        self.stats.datagrams_out += 1
-        self.stats.bytes_out += len(datagram)
-        if self._tlog is not None:
-            for frame in frames:
-                self._tlog.write(frame)
+        self._send_datagram([self._pack(msg) for msg in msgs], addr)
 
     def send_args_together(self, items: list[tuple[type, tuple | list]], addr: Address | None = None) -> None:
         """As :meth:`send_together`, for messages given as (message class, constructor
@@ -467,11 +456,15 @@ class MavEndpoint(asyncio.DatagramProtocol):
         if self.mav.signing.sign_outgoing:
             self.send_together([msgtype(*args) for msgtype, args in items], addr)
             return
-        dest = addr or self.default_remote or self.last_remote
         frames = []
         for msgtype, args in items:
             frames.append(frame_of(self.mav, msgtype, args))
             self.mav.seq = (self.mav.seq + 1) % 256
+        self._send_datagram(frames, addr)
+
+    def _send_datagram(self, frames: list[bytes], addr: Address | None) -> None:
+        """``frames`` in one datagram to ``addr``, else the default remote, else whoever sent last."""
+        dest = addr or self.default_remote or self.last_remote
         if dest is None or self._transport is None or not frames:
             return
         datagram = b"".join(frames)
