@@ -95,7 +95,10 @@ def test_slot_velocity_is_the_offsets_rate_of_turn(course_deg):
 def test_v_slots_of_the_paper_formation():
     h = 200.0 * math.cos(math.radians(30.0))
     w = 200.0 * math.sin(math.radians(30.0))
-    assert V_SLOTS == pytest.approx({2: (-h, w), 3: (-h, -w), 4: (-2 * h, 2 * w), 5: (-2 * h, -2 * w)})
+    expected = {2: (-h, w), 3: (-h, -w), 4: (-2 * h, 2 * w), 5: (-2 * h, -2 * w)}
+    assert V_SLOTS.keys() == expected.keys()
+    for sysid, slot in expected.items():  # pytest >= 9.1 refuses approx of a dict of tuples
+        assert V_SLOTS[sysid] == pytest.approx(slot)
 
 
 # ------------------------------------------------------------------------------------------------
