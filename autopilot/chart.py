@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage, spatial
 
 from autopilot.geo import GeoOrigin
 
@@ -153,15 +152,19 @@ class Chart:
         if not self.land.any():
             dist = np.full(self.shape, np.inf)
         else:
+            from scipy import ndimage  # here, not at import: 0.4 s of every fleet process's start-up
+
             dist = ndimage.distance_transform_edt(~self.land) * self.cell_m
         dist.setflags(write=False)
         return dist
 
     @functools.cached_property
-    def _coast_tree(self) -> spatial.cKDTree | None:
+    def _coast_tree(self) -> "spatial.cKDTree | None":  # noqa: F821 (imported when first needed)
         """KD-tree of the centres of land cells that touch water (the coastline)."""
         if not self.land.any():
             return None
+        from scipy import ndimage, spatial
+
         coast = self.land & ~ndimage.binary_erosion(self.land, border_value=1)
         iy, ix = np.nonzero(coast)
         x0, y0 = self.origin_xy_m
