@@ -248,7 +248,8 @@ async def fly_scenario(
             name, status = processes.exited()[0]
             return Outcome(completed=False, reason=f"{name} exited with status {status}: "
                                                    f"{processes.log_tail(name)}")
-        lost = [s for s in sysids if s not in gcs.alive()]
+        alive = set(gcs.alive())
+        lost = [s for s in sysids if s not in alive]
         if lost:
             return Outcome(completed=False, reason=f"vessel(s) {', '.join(map(str, lost))} lost: no heartbeat "
                                                    f"for {gcs.params.vessel_lost_s:g} s")

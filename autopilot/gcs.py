@@ -422,7 +422,7 @@ class GroundStation:
         writer = self._tlogs.get(sysid)
         if writer is None:
             writer = self._tlogs[sysid] = TlogWriter(self._tlog_dir / f"vessel-{sysid}.tlog")
-        writer.write(bytes(frame))
+        writer.write(frame)
 
     def flush_tlogs(self) -> None:
         for tlog in self._tlogs.values():

@@ -184,18 +184,27 @@ def decode_datagram(data: bytes) -> list[mavlink.MAVLink_message] | None:
     return out
 
 
+_TLOG_STAMP = struct.Struct(">Q")
+
+
+def _unix_time_us() -> int:
+    """Microseconds since the Unix epoch (the tlog's timestamp)."""
+    return time.time_ns() // 1000
+
+
 class TlogWriter:
     """Append MAVLink frames to a ``.tlog`` file (timestamp, then the frame)."""
 
     def __init__(self, path: Path, *, clock_us: Callable[[], int] | None = None) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self._file: BinaryIO | None = open(path, "ab")
-        self._clock_us = clock_us or (lambda: int(time.time() * 1e6))
+        self._file: BinaryIO | None = open(path, "ab")  # buffered: one system call per 8 KiB
+        self._clock_us = clock_us or _unix_time_us
 
-    def write(self, frame: bytes) -> None:
+    def write(self, frame: bytes | bytearray) -> None:
         if self._file is not None:
-            self._file.write(struct.pack(">Q", self._clock_us()) + frame)
+            self._file.write(_TLOG_STAMP.pack(self._clock_us()))
+            self._file.write(frame)
 
     def flush(self) -> None:
         if self._file is not None:
