@@ -478,8 +478,10 @@ class VesselProcess:
                                    target_system=follower, target_component=mavlink.MAV_COMP_ID_AUTOPILOT1,
                                    timeout_s=ROUTE_TIMEOUT_S, retries=ROUTE_RETRIES)
             except (TransferRefused, TransferTimeout) as exc:
-                why = (mavlink.enums["MAV_MISSION_RESULT"][exc.result].name if isinstance(exc, TransferRefused)
-                       else "no answer")
+                why = "no answer"
+                if isinstance(exc, TransferRefused):
+                    entry = mavlink.enums["MAV_MISSION_RESULT"].get(exc.result)
+                    why = entry.name if entry is not None else f"MAV_MISSION_RESULT {exc.result}"
                 print(f"vessel {self.sysid}: route {version} not delivered to {follower}: {why}", file=sys.stderr)
                 if warned_version != version:
                     warned_version = version
