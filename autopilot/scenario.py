@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from autopilot.chart import Chart, ChartError
+from autopilot.navigation.chart import Chart, ChartError
 from autopilot.geo import GeoOrigin
+from autopilot.units import KNOT_MPS
 
-KNOT_MPS = 1852.0 / 3600.0
 #: Margin of water around everything named in a scenario with no chart file, metres.
 OPEN_WATER_MARGIN_M = 2000.0
 #: Cell size of the implicit open-water chart when ``chart_cell_m`` is not given, metres.
@@ -121,7 +121,7 @@ class Scenario:
     vessels: tuple[VesselConfig, ...]
     mission: MissionConfig
     sim: SimConfig
-    #: parameter overrides by MAVLink name, applied to every vessel (checked by autopilot.params)
+    #: parameter overrides by MAVLink name, applied to every vessel (checked by autopilot.vessel.params)
     params: Mapping[str, float]
 
     @property

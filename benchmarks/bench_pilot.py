@@ -1,5 +1,5 @@
 """The vessel's own work per HIL step (issue 5's performance note): what one
-:meth:`autopilot.pilot.Pilot.step` costs a follower keeping its slot by consensus, a follower
+:meth:`autopilot.vessel.pilot.Pilot.step` costs a follower keeping its slot by consensus, a follower
 in avoidance with an obstacle in view, and the leader on its route, each with four fresh peers
 (paper-obstacles.toml's fleet). Prints microseconds per step (median and 95th percentile) and
 the parts: the lookout, the follower's law, the helm.
@@ -18,13 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.follower import Follower
-from autopilot.helm import Helm
-from autopilot.hil import SECTOR_COUNT, NavState, SectorScan
-from autopilot.modes import Mode
-from autopilot.params import params_for_vessel
-from autopilot.peers import PeerState
-from autopilot.pilot import Pilot
+from autopilot.formation.follower import Follower
+from autopilot.navigation.helm import Helm
+from autopilot.mavlink.hil import SECTOR_COUNT
+from autopilot.state import NavState, SectorScan
+from autopilot.mavlink.modes import Mode
+from autopilot.vessel.params import params_for_vessel
+from autopilot.formation.peers import PeerState
+from autopilot.vessel.pilot import Pilot
 from autopilot.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent

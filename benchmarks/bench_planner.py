@@ -48,8 +48,8 @@ from scipy.sparse import csgraph
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from autopilot import planner  # noqa: E402
-from autopilot.chart import Chart  # noqa: E402
+from autopilot.navigation import planner  # noqa: E402
+from autopilot.navigation.chart import Chart  # noqa: E402
 
 WORLD_M = 10_000.0
 START_XY_M = (500.0, 500.0)

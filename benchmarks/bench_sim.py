@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.chart import Chart
-from autopilot.hil import decode_actuators, encode_actuators, encode_hil_state, encode_obstacle_distance
+from autopilot.navigation.chart import Chart
+from autopilot.mavlink.hil import decode_actuators, encode_actuators, encode_hil_state, encode_obstacle_distance
 from autopilot.ports import FleetPorts
 from autopilot.scenario import load_scenario
 from sim.vessel_model import step_vessel

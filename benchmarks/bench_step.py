@@ -34,7 +34,7 @@ import numpy as np
 
 from bench_fleet import REPO, free_port_base
 
-from autopilot.planner import plan_mission_route
+from autopilot.navigation.planner import plan_mission_route
 from autopilot.scenario import load_scenario
 
 DEFAULT_SCENARIO = REPO / "missions" / "paper-obstacles.toml"

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from autopilot.ports import free_fleet_ports
-from autopilot.report import FORMATION_ERROR_PICTURE, METRICS_FILE, TRAJECTORY_PICTURE
+from autopilot.ground.report import FORMATION_ERROR_PICTURE, METRICS_FILE, TRAJECTORY_PICTURE
 
 REPO = Path(__file__).resolve().parent.parent
 MISSIONS = REPO / "missions"

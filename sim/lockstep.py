@@ -1,6 +1,6 @@
 """The simulator's link to the autopilots: MAVLink 2 over UDP, HIL style, in lockstep.
 
-One :class:`~autopilot.link.MavEndpoint` (sysid 250, compid 1) bound at
+One :class:`~autopilot.mavlink.link.MavEndpoint` (sysid 250, compid 1) bound at
 ``FleetPorts(port_base).sim_hil``. Every autopilot sends HEARTBEAT and HIL_ACTUATOR_CONTROLS
 there from its own socket; the simulator learns each vessel's address from the source of its
 datagrams (and follows it when a restarted process comes back from another port).
@@ -13,7 +13,7 @@ they first send anything).
 Each step k, at t_k = k * step_s:
 
 1. send each vessel with a known address OBSTACLE_DISTANCE at t_k, then HIL_STATE_QUATERNION at
-   t_k, encoded with :mod:`autopilot.hil`, both in one datagram (one system call and one wake-up
+   t_k, encoded with :mod:`autopilot.mavlink.hil`, both in one datagram (one system call and one wake-up
    per vessel) and in that order, so an autopilot that answers the state already holds the scan
    of the same instant;
 2. wait until every *live* vessel has answered with HIL_ACTUATOR_CONTROLS whose ``time_usec`` is
@@ -58,8 +58,8 @@ from typing import Any, TextIO
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
-from autopilot.link import Address, MavEndpoint
+from autopilot.mavlink.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
+from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.ports import FleetPorts
 from sim.world import EventLog, TrajectoryWriter, World
 

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.chart import Chart
-from autopilot.hil import SECTOR_COUNT, SECTOR_INCREMENT_DEG
+from autopilot.navigation.chart import Chart
+from autopilot.mavlink.hil import SECTOR_COUNT, SECTOR_INCREMENT_DEG
 
 
 

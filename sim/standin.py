@@ -1,6 +1,6 @@
 """Stand-in autopilots: the smallest programs that drive the simulator as a vessel process does.
 
-Each :class:`StandinAutopilot` owns one UDP socket (a :class:`~autopilot.link.MavEndpoint` with
+Each :class:`StandinAutopilot` owns one UDP socket (a :class:`~autopilot.mavlink.link.MavEndpoint` with
 the vessel's sysid, compid 1), sends HEARTBEAT at 1 Hz (ArduPilot Rover's ``custom_mode``) and
 answers every HIL_STATE_QUATERNION with HIL_ACTUATOR_CONTROLS stamped with the same
 ``time_usec``, from a control law given the decoded state and the latest OBSTACLE_DISTANCE.
@@ -25,8 +25,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.geo import GeoOrigin, wrap_pi
-from autopilot.hil import NavState, SectorScan, decode_hil_state, decode_obstacle_distance, encode_actuators
-from autopilot.link import Address, MavEndpoint
+from autopilot.mavlink.hil import decode_hil_state, decode_obstacle_distance, encode_actuators
+from autopilot.state import NavState, SectorScan
+from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.ports import FleetPorts
 
 ROVER_AUTO = 10

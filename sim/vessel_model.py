@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.scenario import KNOT_MPS
+from autopilot.units import KNOT_MPS
 
 
 @dataclass(frozen=True, kw_only=True)

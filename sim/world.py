@@ -33,8 +33,8 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from autopilot.formation import formation_slots_fwd_stbd_m, slot_offset_xy_m
-from autopilot.hil import NavState
+from autopilot.formation.consensus import formation_slots_fwd_stbd_m, slot_offset_xy_m
+from autopilot.state import NavState
 from autopilot.scenario import Scenario
 from sim.sensors import ChartFix, LandScanner, RangeSensorParams, add_range_noise_m, circle_ranges_m
 from sim.vessel_model import VesselParams, VesselState, step_vessel, velocity_over_ground_xy_mps

@@ -1,6 +1,6 @@
 """A whole fleet in closed loop in one process, without sockets: the simulator's ground truth
 (:class:`sim.world.World`: vessel model, range sensor, collisions) and one
-:class:`autopilot.pilot.Pilot` per vessel, as the vessel processes run them, with the peers'
+:class:`autopilot.vessel.pilot.Pilot` per vessel, as the vessel processes run them, with the peers'
 states delivered at the peer link's 5 Hz and the leader's routes handed to the followers at
 once. Used by the tests of FOLLOW in closed loop and to tune the formation's defaults; the
 real processes over UDP are in the e2e tests.
@@ -14,16 +14,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.helm import Helm
-from autopilot.hil import SECTOR_INCREMENT_DEG, SectorScan
-from autopilot.modes import Mode
-from autopilot.params import params_for_vessel
-from autopilot.peers import PeerState
-from autopilot.pilot import Pilot
-from autopilot.report import Track, avoidance_episodes, formation_converged_s, virtual_obstacles
+from autopilot.navigation.helm import Helm
+from autopilot.mavlink.hil import SECTOR_INCREMENT_DEG
+from autopilot.state import SectorScan
+from autopilot.mavlink.modes import Mode
+from autopilot.vessel.params import params_for_vessel
+from autopilot.formation.peers import PeerState
+from autopilot.vessel.pilot import Pilot
+from autopilot.ground.report import Track, avoidance_episodes, formation_converged_s, virtual_obstacles
 from autopilot.scenario import Scenario
-from autopilot.telemetry import PEER_PERIOD_S
-from autopilot.vessel import plan_route
+from autopilot.mavlink.telemetry import PEER_PERIOD_S
+from autopilot.vessel.process import plan_route
 from sim.world import World
 
 

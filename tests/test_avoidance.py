@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.avoidance import (
+from autopilot.formation.apf import (
     ApfParams,
     AvoidanceEntered,
     AvoidanceLeft,
@@ -33,7 +33,7 @@ from autopilot.avoidance import (
     step_avoidance,
     virtual_repulsion_force,
 )
-from autopilot.chart import Chart
+from autopilot.navigation.chart import Chart
 from autopilot.geo import GeoOrigin
 
 PAPER = ApfParams(collision_margin_m=0.0)  # eq. 27 verbatim: no margin
@@ -369,7 +369,7 @@ def test_sectors_of_a_round_obstacle_reduce_to_its_nearest_point():
 @settings(max_examples=40, deadline=None)
 @given(st.integers(min_value=2, max_value=60), st.integers(min_value=0, max_value=2**31 - 1))
 def test_small_sets_cluster_as_the_kd_tree_does(n, seed):
-    import autopilot.avoidance as avoidance
+    import autopilot.formation.apf as avoidance
 
     pts = np.random.default_rng(seed).uniform(0.0, 300.0, (n, 2))
     small = avoidance.cluster_labels(pts, link_m=30.0) if n <= avoidance._SMALL_CLUSTER_N else None

@@ -23,15 +23,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.bridge import (
+from autopilot.ground.bridge import (
     BridgeParams, CommandError, JsonlTail, Outbox, Publication, ShoreCommand, Topics, bridge_command,
     collision_event, command_plan, parse_command, parse_mqtt_url, reconnect_delay_s,
     state_payload, statustext_event,
 )
-from autopilot.formation import formation_slots_fwd_stbd_m, slot_offset_xy_m
-from autopilot.gcs import VesselTelemetry
+from autopilot.formation.consensus import formation_slots_fwd_stbd_m, slot_offset_xy_m
+from autopilot.ground.station import VesselTelemetry
 from autopilot.geo import GeoOrigin
-from autopilot.link import Address, MavEndpoint
+from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.ports import FleetPorts
 from autopilot.scenario import load_scenario
 from broker import Mosquitto, free_tcp_port, mosquitto_binary
@@ -587,7 +587,7 @@ def test_with_real_vessels_of_fleetpilot_up(broker, fleet_ports, write_scenario,
     MQTT; state, status and events (mission accepted, waypoint reached) come back."""
     from test_fleet import LEADER_AND_FOLLOWER, fleetpilot, kill_leftovers, stop, wait_for_line
 
-    from autopilot.missionfile import scenario_mission, write_mission_file
+    from autopilot.ground.missionfile import scenario_mission, write_mission_file
 
     path = write_scenario(LEADER_AND_FOLLOWER)  # "pair": a leader and a follower, 700 m east
     mission = tmp_path / "pair.waypoints"
@@ -645,7 +645,7 @@ def test_with_real_vessels_of_fleetpilot_up(broker, fleet_ports, write_scenario,
 
 
 def test_nothing_imports_aiomqtt_without_the_bridge_running():
-    code = ("import sys, autopilot.cli, autopilot.bridge, autopilot.cli.bridge; autopilot.cli.build_parser(); "
+    code = ("import sys, autopilot.cli, autopilot.ground.bridge, autopilot.cli.bridge; autopilot.cli.build_parser(); "
             "sys.exit('aiomqtt' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code], timeout=60).returncode == 0
 

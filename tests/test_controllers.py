@@ -8,10 +8,10 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from autopilot.controllers import (
+from autopilot.navigation.controllers import (
     PidGains, PidState, heading_gains, pid_step, rudder_for_heading, speed_gains, throttle_for_speed,
 )
-from autopilot.params import Params
+from autopilot.vessel.params import Params
 
 
 def test_proportional_term_and_output_limits():

@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from autopilot.params import params_for_vessel
+from autopilot.vessel.params import params_for_vessel
 from autopilot.ports import free_fleet_ports
-from autopilot.report import METRICS_FILE, TRAJECTORY_FILE, Track, read_trajectory
+from autopilot.ground.report import METRICS_FILE, TRAJECTORY_FILE, Track, read_trajectory
 from autopilot.scenario import Scenario, load_scenario
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(1200)]

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from autopilot.missionfile import scenario_mission, write_mission_file
+from autopilot.ground.missionfile import scenario_mission, write_mission_file
 from autopilot.ports import FleetPorts
 from autopilot.scenario import load_scenario
 

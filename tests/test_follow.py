@@ -14,27 +14,30 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.avoidance import (
+from autopilot.formation.apf import (
     APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, AvoidanceEntered, AvoidanceLeft, PeerRepulsionParams,
     VirtualObstacleAdded,
 )
-from autopilot.chart import Chart
-from autopilot.follower import Follower
-from autopilot.formation import (
+from autopilot.navigation.chart import Chart
+from autopilot.formation.follower import Follower
+from autopilot.formation.consensus import (
     FORMATION_PARAM_NAMES, FormationGains, FormationSource, TurnRateEstimate, consensus_velocity_mps,
     leader_pace_factor, slot_offset_xy_m, slot_velocity_xy_mps, v_slots_fwd_stbd_m,
 )
 from autopilot.geo import GeoOrigin
-from autopilot.helm import Helm
-from autopilot.hil import SECTOR_COUNT, NavState, SectorScan
-from autopilot.leader import Leader, MarkedObstacle, distance_to_polyline_m
-from autopilot.lookout import Lookout
-from autopilot.mission import Client, Mission, MissionServer, home_item
-from autopilot.modes import Mode
-from autopilot.params import PARAM_SPECS, ParamError, Params
-from autopilot.peers import PeerState, PeerTable
-from autopilot.report import AVOID_ENTER, AVOID_LEAVE, REPLAN, VIRTUAL_OBSTACLE, parse_event_text
-from autopilot.scenario import KNOT_MPS, load_scenario
+from autopilot.navigation.helm import Helm
+from autopilot.mavlink.hil import SECTOR_COUNT
+from autopilot.state import NavState, SectorScan
+from autopilot.formation.leader import Leader, MarkedObstacle, distance_to_polyline_m
+from autopilot.formation.lookout import Lookout
+from autopilot.mavlink.mission_items import home_item
+from autopilot.mavlink.mission_server import Client, Mission, MissionServer
+from autopilot.mavlink.modes import Mode
+from autopilot.vessel.params import PARAM_SPECS, ParamError, Params
+from autopilot.formation.peers import PeerState, PeerTable
+from autopilot.ground.report import AVOID_ENTER, AVOID_LEAVE, REPLAN, VIRTUAL_OBSTACLE, parse_event_text
+from autopilot.scenario import load_scenario
+from autopilot.units import KNOT_MPS
 from fleet_loop import fly, summary
 
 GEO = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
@@ -61,7 +64,7 @@ def _follower(sysid: int, listens_to, params: Params | None = None) -> Follower:
 
 
 def _no_obstacles():
-    from autopilot.lookout import Obstacles
+    from autopilot.formation.lookout import Obstacles
     return Obstacles()
 
 
@@ -253,7 +256,7 @@ def _returns_of_disc(own, centre, radius, n=9):
 
 
 def test_the_leader_replans_only_for_an_obstacle_that_threatens_its_route():
-    from autopilot.lookout import Obstacles
+    from autopilot.formation.lookout import Obstacles
 
     leader = _leader()
     route = [(0.0, 0.0), (0.0, 3000.0)]

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.formation import (
+from autopilot.formation.consensus import (
     FormationChoice,
     FormationGains,
     FormationSource,
@@ -26,7 +26,7 @@ from autopilot.formation import (
     v_slots_fwd_stbd_m,
     velocity_to_setpoints,
 )
-from autopilot.scenario import KNOT_MPS
+from autopilot.units import KNOT_MPS
 
 # the paper's Table 1 (km -> m) and graph (eq. 19)
 TABLE1_FOLLOWERS_XY_M = {2: (-200.0, -800.0), 3: (-1200.0, -900.0), 4: (-600.0, 500.0), 5: (-1400.0, 1200.0)}

@@ -32,7 +32,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.params import Params
+from autopilot.vessel.params import Params
 from autopilot.scenario import load_scenario
 from test_follow import TRIO
 

@@ -13,11 +13,11 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.gcs import (
+from autopilot.ground.station import (
     GcsParams, GroundStation, NoResponse, Refused, VesselNotFound, mission_complete, route_progress_m, slot_error_m,
 )
-from autopilot.link import MavEndpoint
-from autopilot.missionfile import read_mission_file
+from autopilot.mavlink.link import MavEndpoint
+from autopilot.ground.missionfile import read_mission_file
 
 FAST = GcsParams(mission_timeout_s=0.15, command_timeout_s=0.1, mission_retries=5, command_retries=3)
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -390,9 +390,9 @@ def test_the_view_shows_progress_slot_errors_modes_and_avoidance():
     from types import SimpleNamespace
 
     from autopilot.cli.gcs import ViewGeometry, format_snapshot, progress_bar, snapshot
-    from autopilot.gcs import StatusEvent, VesselTelemetry
+    from autopilot.ground.station import StatusEvent, VesselTelemetry
     from autopilot.geo import GeoOrigin
-    from autopilot.missionfile import MissionItem
+    from autopilot.ground.missionfile import MissionFileItem
 
     geo = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
     now = time.monotonic()
@@ -403,8 +403,8 @@ def test_the_view_shows_progress_slot_errors_modes_and_avoidance():
                                position_monotonic_s=now, heartbeat_monotonic_s=now, time_s=61.0, **kw)
 
     home, goal = geo.to_latlon_deg(0.0, 0.0), geo.to_latlon_deg(1000.0, 0.0)
-    mission = (MissionItem(seq=0, frame=0, command=16, lat_deg=home[0], lon_deg=home[1]),
-               MissionItem(seq=1, frame=3, command=16, lat_deg=goal[0], lon_deg=goal[1]))
+    mission = (MissionFileItem(seq=0, frame=0, command=16, lat_deg=home[0], lon_deg=home[1]),
+               MissionFileItem(seq=1, frame=3, command=16, lat_deg=goal[0], lon_deg=goal[1]))
     geometry = ViewGeometry.of(leader=1, mission=mission)
     geometry = ViewGeometry(leader=1, geo=geometry.geo, route_xy_m=geometry.route_xy_m, route_seqs=(0, 1),
                             slots_fwd_stbd_m={2: (-100.0, 50.0), 3: (-100.0, -50.0)}, tolerance_m=20.0)

@@ -9,7 +9,7 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from autopilot.guidance import advance_segment, los_command, point_along_route, route_length_m, segment_frame
+from autopilot.navigation.guidance import advance_segment, los_command, point_along_route, route_length_m, segment_frame
 
 NORTH = [(0.0, 0.0), (0.0, 1000.0)]
 EAST = [(0.0, 0.0), (1000.0, 0.0)]

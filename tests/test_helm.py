@@ -8,12 +8,12 @@ import math
 
 import pytest
 
-from autopilot.helm import Helm
-from autopilot.hil import NavState
-from autopilot.modes import Mode
-from autopilot.params import params_for_vessel
+from autopilot.navigation.helm import Helm
+from autopilot.state import NavState
+from autopilot.mavlink.modes import Mode
+from autopilot.vessel.params import params_for_vessel
 from autopilot.scenario import load_scenario
-from autopilot.vessel import plan_route
+from autopilot.vessel.process import plan_route
 from sim.vessel_model import VesselParams, VesselState, step_vessel, velocity_over_ground_xy_mps
 
 STEP_S = 0.1

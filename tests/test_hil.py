@@ -9,7 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.geo import GeoOrigin
-from autopilot.hil import (
+from autopilot.mavlink.hil import (
     decode_actuators, decode_hil_state, decode_obstacle_distance, encode_actuators,
     encode_hil_state, encode_obstacle_distance, hil_state_args, obstacle_distance_args,
 )
@@ -62,9 +62,9 @@ def test_obstacle_distance_round_trip():
     np.r_[np.full(71, 250.0), -3.0],  # beyond the range, and a negative range
 ])
 def test_the_simulators_frames_are_the_messages_frames(scan):
-    """What the simulator sends (constructor arguments framed by autopilot.link.frame_of) is
+    """What the simulator sends (constructor arguments framed by autopilot.mavlink.link.frame_of) is
     byte for byte the pack of encode_obstacle_distance / encode_hil_state."""
-    from autopilot.link import frame_of
+    from autopilot.mavlink.link import frame_of
 
     mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
     mav.seq = 200

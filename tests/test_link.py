@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.link import MavEndpoint, TlogWriter, decode_datagram, frame_of, parse_udp_url
+from autopilot.mavlink.link import MavEndpoint, TlogWriter, decode_datagram, frame_of, parse_udp_url
 
 
 def _heartbeat(ep: MavEndpoint) -> mavlink.MAVLink_message:

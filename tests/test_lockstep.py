@@ -20,8 +20,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.cli import main as fleetpilot
 from autopilot.geo import GeoOrigin
-from autopilot.hil import encode_actuators, time_usec_of
-from autopilot.link import MavEndpoint
+from autopilot.mavlink.hil import encode_actuators, time_usec_of
+from autopilot.mavlink.link import MavEndpoint
 from sim.standin import CourseHold, FixedControls, StandinAutopilot
 
 STEP_US = time_usec_of(0.1)

@@ -8,10 +8,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.chart import Chart
+from autopilot.navigation.chart import Chart
 from autopilot.geo import GeoOrigin
-from autopilot.mission import (
-    ITEM_TIMEOUT_S, MAX_RETRIES, Client, Mission, MissionServer, build_mission, home_item,
+from autopilot.mavlink.mission_items import home_item
+from autopilot.mavlink.mission_server import (
+    ITEM_TIMEOUT_S, MAX_RETRIES, Client, Mission, MissionServer, build_mission,
 )
 
 GEO = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
@@ -219,7 +220,8 @@ def test_any_delivery_order_commits_all_or_nothing(seqs):
 
 
 def test_build_mission_checks_sequence():
-    from autopilot.mission import MissionItem, MissionRefusal
+    from autopilot.mavlink.mission_items import MissionItemInt as MissionItem
+    from autopilot.mavlink.mission_server import MissionRefusal
     items = [MissionItem.from_message(ITEMS[0]), MissionItem.from_message(ITEMS[2])]
     with pytest.raises(MissionRefusal):
         build_mission(items, _chart(), version=1)

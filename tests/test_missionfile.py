@@ -12,8 +12,9 @@ from hypothesis import strategies as st
 from pymavlink import mavwp
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.missionfile import (
-    MissionFileError, MissionItem, format_plan, format_waypoints, item_from_message, item_message,
+from autopilot.mavlink.mission_items import MissionItemInt
+from autopilot.ground.missionfile import (
+    MissionFileError, MissionFileItem, format_plan, format_waypoints, from_wire, to_wire,
     parse_plan, parse_waypoints, read_mission_file, scenario_mission, write_mission_file,
 )
 from autopilot.scenario import load_scenario
@@ -99,7 +100,7 @@ _longitudes = st.floats(-180, 180, allow_nan=False)
 @given(points=st.lists(st.tuples(_latitudes, _longitudes, st.floats(0, 500)), min_size=1, max_size=8),
        radius_m=st.floats(0, 1000))
 def test_any_mission_survives_both_formats_and_the_wire(points, radius_m):
-    items = tuple(MissionItem(seq=i, frame=3, command=16, params=(0.0, radius_m, 0.0, 0.0),
+    items = tuple(MissionFileItem(seq=i, frame=3, command=16, params=(0.0, radius_m, 0.0, 0.0),
                               lat_deg=lat, lon_deg=lon, alt_m=alt) for i, (lat, lon, alt) in enumerate(points))
     wpl = parse_waypoints(format_waypoints(items), path=None)
     for a, b in zip(wpl, items):
@@ -108,9 +109,9 @@ def test_any_mission_survives_both_formats_and_the_wire(points, radius_m):
     plan = parse_plan(format_plan(items), path=None)
     assert [(it.lat_deg, it.lon_deg) for it in plan] == [(it.lat_deg, it.lon_deg) for it in items]
     for it in items:  # MISSION_ITEM_INT carries degE7: 1e-7 deg, about a centimetre
-        back = item_from_message(item_message(it, target_system=1, target_component=1))
+        back = from_wire(MissionItemInt.from_message(to_wire(it).to_message(target_system=1, target_component=1)))
         assert back.lat_deg == pytest.approx(it.lat_deg, abs=1e-7) and back.seq == it.seq
-        assert item_from_message(item_message(it, target_system=1, target_component=1, as_int=False)).command == 16
+        assert from_wire(MissionItemInt.from_message(to_wire(it).to_message(target_system=1, target_component=1, as_int=False))).command == 16
 
 
 @pytest.mark.parametrize("text, where, problem", [

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from autopilot import planner
-from autopilot.scenario import KNOT_MPS, load_scenario
+from autopilot.navigation import planner
+from autopilot.scenario import load_scenario
+from autopilot.units import KNOT_MPS
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 PAPER_SCENARIOS = ("paper-formation", "paper-obstacles", "paper-multi-obstacle", "paper-fms-route")
@@ -109,7 +110,7 @@ def test_the_fms_route_scenario_crosses_the_island_chart():
     # the V spreads 200 m either side of the leader's track: the route leaves it that much water
     assert fms.min_clearance_m >= 2.0 * s.formation.spacing_m * math.sin(math.radians(30.0))
     # the followers start in their V slots
-    from autopilot.formation import formation_slots_fwd_stbd_m, slot_offset_xy_m
+    from autopilot.formation.consensus import formation_slots_fwd_stbd_m, slot_offset_xy_m
 
     slots = formation_slots_fwd_stbd_m(s.formation, [v.sysid for v in s.followers])
     for v in s.followers:

@@ -9,9 +9,10 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from autopilot.params import PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
-from autopilot.persist import StateDir, StateFileError, atomic_write_json
-from autopilot.scenario import KNOT_MPS, ScenarioError, load_scenario
+from autopilot.vessel.params import PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
+from autopilot.vessel.persist import StateDir, StateFileError, atomic_write_json
+from autopilot.scenario import ScenarioError, load_scenario
+from autopilot.units import KNOT_MPS
 
 SCENARIO = """
 name = "p"

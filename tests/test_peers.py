@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.peers import PeerState, PeerTable
+from autopilot.formation.peers import PeerState, PeerTable
 
 
 def _state(sysid: int, t_s: float, x_m: float = 0.0) -> PeerState:

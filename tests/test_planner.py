@@ -1,4 +1,4 @@
-"""The route planner (autopilot.planner): FMM and FMS of paper sec. II, the descent, the waypoint
+"""The route planner (autopilot.navigation.planner): FMM and FMS of paper sec. II, the descent, the waypoint
 reduction, the errors; analytic expectations where there are any."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
-from autopilot import planner
-from autopilot.chart import Chart
-from autopilot.planner import NoRouteError, PlanInputError, plan_mission_route, plan_route
+from autopilot.navigation import planner
+from autopilot.navigation.chart import Chart
+from autopilot.navigation.planner import NoRouteError, PlanInputError, plan_mission_route, plan_route
 
 ISLANDS_PNG = Path(__file__).resolve().parent.parent / "missions" / "charts" / "paper-islands.png"
 

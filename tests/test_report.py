@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.report import (
+from autopilot.ground.report import (
     AVOID_ENTER, AVOID_LEAVE, VIRTUAL_OBSTACLE, Episode, FormationEvent, Track, avoidance_episodes,
     build_metrics, formation_converged_s, parse_event_text, read_trajectory, virtual_obstacles, write_report,
 )

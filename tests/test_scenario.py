@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from autopilot.scenario import KNOT_MPS, ScenarioError, load_scenario
+from autopilot.scenario import ScenarioError, load_scenario
+from autopilot.units import KNOT_MPS
 
 BASE = """\
 name = "unit"

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.chart import Chart
+from autopilot.navigation.chart import Chart
 from autopilot.geo import GeoOrigin
 from sim.sensors import LandScanner, RangeSensorParams, add_range_noise_m, circle_ranges_m
 

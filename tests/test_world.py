@@ -11,9 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.chart import Chart
-from autopilot.formation import formation_slots_fwd_stbd_m, slot_offset_xy_m
-from autopilot.scenario import KNOT_MPS, load_scenario
+from autopilot.navigation.chart import Chart
+from autopilot.formation.consensus import formation_slots_fwd_stbd_m, slot_offset_xy_m
+from autopilot.scenario import load_scenario
+from autopilot.units import KNOT_MPS
 from sim.sensors import RangeSensorParams
 from sim.world import TRAJECTORY_COLUMNS, EventLog, TrajectoryWriter, World
 

@@ -19,7 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.geo import GeoOrigin
-from autopilot.hil import decode_actuators, encode_hil_state
+from autopilot.mavlink.hil import decode_actuators, encode_hil_state
 from autopilot.ports import FleetPorts
 
 GCS_SYSID, GCS_COMPID = 255, 190

@@ -36,7 +36,7 @@ def main(args: argparse.Namespace) -> int:
     import signal
     import sys
 
-    from autopilot.bridge import BridgeParams, BridgeSetup, check_fleet_name, parse_mqtt_url, run_bridge
+    from autopilot.ground.bridge import BridgeParams, BridgeSetup, check_fleet_name, parse_mqtt_url, run_bridge
     from autopilot.ports import FleetPorts
     from autopilot.scenario import load_scenario
 
@@ -49,7 +49,7 @@ def main(args: argparse.Namespace) -> int:
     if not 0 <= args.port_base <= 50_000:
         raise BadInput(f"--port-base must be in 0-50000, got {args.port_base}")
     if args.connect is not None:
-        from autopilot.link import parse_udp_url
+        from autopilot.mavlink.link import parse_udp_url
         try:
             parse_udp_url(args.connect)
         except ValueError as exc:

@@ -79,7 +79,7 @@ class Connection:
 
 
 def parse_connect(url: str) -> Connection:
-    from autopilot.link import parse_udp_url
+    from autopilot.mavlink.link import parse_udp_url
 
     try:
         mode, addr = parse_udp_url(url)
@@ -91,7 +91,7 @@ def parse_connect(url: str) -> Connection:
 
 
 def main(args: argparse.Namespace) -> int:
-    from autopilot.missionfile import read_mission_file, renumbered
+    from autopilot.ground.missionfile import read_mission_file, renumbered
 
     # everything the user gave is checked before a socket is opened
     connection = parse_connect(args.connect)
@@ -117,7 +117,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 async def _run(args: argparse.Namespace, *, connection: Connection, mission, scenario) -> int:
-    from autopilot.gcs import GcsError, GroundStation
+    from autopilot.ground.station import GcsError, GroundStation
 
     prog = f"fleetpilot gcs {args.action}"
     view = FleetView(stream=sys.stdout, live=sys.stdout.isatty()) if args.action == "watch" else None
@@ -143,7 +143,7 @@ async def _run(args: argparse.Namespace, *, connection: Connection, mission, sce
 
 
 async def _action(gcs, args: argparse.Namespace, *, mission, scenario, view: "FleetView | None") -> int:
-    from autopilot import gcs as ground
+    from autopilot.ground import station as ground
 
     sysid = getattr(args, "sysid", None)
     if args.action in ("upload", "download", "clear"):
@@ -153,7 +153,7 @@ async def _action(gcs, args: argparse.Namespace, *, mission, scenario, view: "Fl
             await gcs.upload_mission(target, mission)
             print(f"vessel {target}: mission of {len(mission)} items accepted (item 0 home)")
         elif args.action == "download":
-            from autopilot.missionfile import write_mission_file
+            from autopilot.ground.missionfile import write_mission_file
 
             items = await gcs.download_mission(target)
             write_mission_file(args.file, items)
@@ -197,7 +197,7 @@ async def _action(gcs, args: argparse.Namespace, *, mission, scenario, view: "Fl
 
 async def watch(gcs, view: "FleetView", *, leader: int, scenario, timeout_s: float | None) -> int:
     """The live view until the mission ends (0), the leader is lost or ``timeout_s`` passes (1)."""
-    from autopilot.gcs import GcsError, mission_complete
+    from autopilot.ground.station import GcsError, mission_complete
 
     if leader not in gcs.vessels:
         await gcs.wait_for_vessels([leader], timeout_s=gcs.params.vessel_lost_s)
@@ -250,7 +250,7 @@ class ViewGeometry:
         slots: dict[int, tuple[float, float]] = {}
         tolerance = None
         if scenario is not None:
-            from autopilot.formation import formation_slots_fwd_stbd_m
+            from autopilot.formation.consensus import formation_slots_fwd_stbd_m
 
             slots = formation_slots_fwd_stbd_m(scenario.formation, [v.sysid for v in scenario.followers])
             tolerance = scenario.formation.tolerance_m
@@ -284,8 +284,8 @@ class FleetSnapshot:
 
 def snapshot(gcs, geometry: ViewGeometry) -> FleetSnapshot:
     """The fleet now, from the ground station's telemetry."""
-    from autopilot.gcs import route_progress_m, slot_error_m
-    from autopilot.report import avoiding_now
+    from autopilot.ground.station import route_progress_m, slot_error_m
+    from autopilot.ground.report import avoiding_now
 
     lead = gcs.vessels.get(geometry.leader)
     now = time.monotonic()

@@ -40,7 +40,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from autopilot import planner
+    from autopilot.navigation import planner
     from autopilot.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -68,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"fleetpilot plan: {args.scenario}: no route: {exc}", file=sys.stderr)
         return EXIT_FAILED
 
-    from autopilot.figures import plan_picture
+    from autopilot.ground.figures import plan_picture
 
     route = routes[method]
     picture = plan_picture(

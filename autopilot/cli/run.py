@@ -1,7 +1,7 @@
 """``fleetpilot run SCENARIO``: fly a scenario with the simulated fleet and write its outputs.
 
 Starts the simulator and one autopilot per vessel, flies the scenario's mission from the ground
-station over MAVLink (autopilot.fleet), stops everything, writes the outputs (autopilot.report).
+station over MAVLink (autopilot.ground.launcher), stops everything, writes the outputs (autopilot.ground.report).
 
     fleetpilot run SCENARIO [--out DIR] [--speedup X|max] [--timeout-s S] [--no-plots] [--port-base N]
                    [--mqtt URL]
@@ -51,8 +51,8 @@ def add_fleet_arguments(p: argparse.ArgumentParser, *, speedup_default: str) -> 
 def check_fleet_arguments(args: argparse.Namespace):
     """Load and check everything the fleet's processes will be given (raises ScenarioError /
     BadInput: one line, exit 2, before anything starts); returns the scenario."""
-    from autopilot.fleet import speedup_arg
-    from autopilot.params import params_for_vessel
+    from autopilot.ground.launcher import speedup_arg
+    from autopilot.vessel.params import params_for_vessel
     from autopilot.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
@@ -64,7 +64,7 @@ def check_fleet_arguments(args: argparse.Namespace):
     if not 0 <= args.port_base <= PORT_BASE_MAX:
         raise BadInput(f"--port-base {args.port_base}: must be in 0..{PORT_BASE_MAX}")
     if args.mqtt is not None:
-        from autopilot.bridge import bridge_command
+        from autopilot.ground.bridge import bridge_command
 
         try:
             bridge_command(mqtt_url=args.mqtt)
@@ -104,7 +104,7 @@ async def run_until_signal(coro_factory):
 
 def main(args: argparse.Namespace) -> int:
     from autopilot.cli.gcs import FleetView
-    from autopilot.fleet import FleetError, RunOptions, run_fleet
+    from autopilot.ground.launcher import FleetError, RunOptions, run_fleet
 
     scenario = check_fleet_arguments(args)
     if args.timeout_s is not None and not (args.timeout_s > 0 and math.isfinite(args.timeout_s)):

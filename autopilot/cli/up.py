@@ -36,8 +36,8 @@ def main(args: argparse.Namespace) -> int:
 
 
 async def _up(args: argparse.Namespace, scenario, out) -> int:
-    from autopilot.fleet import FleetProcesses
-    from autopilot.gcs import GcsError, GroundStation
+    from autopilot.ground.launcher import FleetProcesses
+    from autopilot.ground.station import GcsError, GroundStation
     from autopilot.ports import FleetPorts
 
     ports = FleetPorts(port_base=args.port_base)

@@ -1,4 +1,4 @@
-"""``fleetpilot vessel SCENARIO --sysid N``: run one vessel's autopilot process (autopilot.vessel).
+"""``fleetpilot vessel SCENARIO --sysid N``: run one vessel's autopilot process (autopilot.vessel.process).
 
 The launcher (``fleetpilot run`` / ``up``) starts one per vessel; it can also be started by hand
 next to ``fleetpilot sim`` to fly a vessel from QGroundControl, MAVProxy or MAVSDK. Runs until
@@ -30,7 +30,7 @@ def main(args: argparse.Namespace) -> int:
 
     from autopilot.ports import FleetPorts
     from autopilot.scenario import load_scenario
-    from autopilot.vessel import VesselOptions, default_state_dir, run_vessel
+    from autopilot.vessel.process import VesselOptions, default_state_dir, run_vessel
 
     scenario = load_scenario(args.scenario)
     try:
@@ -41,7 +41,7 @@ def main(args: argparse.Namespace) -> int:
     if not 0 <= args.port_base <= 50_000:
         raise BadInput(f"--port-base {args.port_base}: must be in 0..50000")
     # the parameters are checked now, so a bad [params] table is one line and exit 2
-    from autopilot.params import params_for_vessel
+    from autopilot.vessel.params import params_for_vessel
     params_for_vessel(scenario)
     ports = FleetPorts(port_base=args.port_base)
     state_dir = args.state_dir or default_state_dir(scenario, sysid=args.sysid, port_base=args.port_base)

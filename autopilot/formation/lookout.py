@@ -1,21 +1,21 @@
 """The lookout: what a vessel's range sensor and chart show around it, as obstacles for the
 formation laws, with the other vessels taken out (issue 5 items 5 and 7).
 
-The range sensor (OBSTACLE_DISTANCE, decoded by :func:`autopilot.hil.decode_obstacle_distance`
+The range sensor (OBSTACLE_DISTANCE, decoded by :func:`autopilot.mavlink.hil.decode_obstacle_distance`
 into metres) also sees the other vessels' hulls. Those are peers, not obstacles: every return
 within ``peer_mask_m`` of a fresh peer's position (dead-reckoned to the scan's time) is dropped
 before anything else looks at the returns, for the leader and the followers alike (peers keep
-apart by :func:`autopilot.avoidance.peer_repulsion` instead).
+apart by :func:`autopilot.formation.apf.peer_repulsion` instead).
 
 Pipeline (:meth:`Lookout.view`):
 
 1. the scan must be fresh: at most :data:`SCAN_TIMEOUT_S` older than the navigation state
    (ArduPilot expects OBSTACLE_DISTANCE within 500 ms); a stale scan shows nothing and
    ``Obstacles.scan_fresh`` says so;
-2. :func:`autopilot.avoidance.sectors_to_points` -> returns (local metres), peers removed;
-3. :func:`autopilot.avoidance.nearest_per_cluster`: one point per object (radius 0: the
+2. :func:`autopilot.formation.apf.sectors_to_points` -> returns (local metres), peers removed;
+3. :func:`autopilot.formation.apf.nearest_per_cluster`: one point per object (radius 0: the
    returns lie on the object's edge);
-4. land of the chart within range (:func:`autopilot.avoidance.chart_points_within`, one point
+4. land of the chart within range (:func:`autopilot.formation.apf.chart_points_within`, one point
    per island with a half-cell-diagonal radius), looked for only when the chart's distance
    field says land may be within range (one lookup in open water).
 
@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.avoidance import chart_points_within, cluster_labels, nearest_per_cluster, sectors_to_points
-from autopilot.chart import Chart
-from autopilot.hil import SectorScan
+from autopilot.formation.apf import chart_points_within, cluster_labels, nearest_per_cluster, sectors_to_points
+from autopilot.navigation.chart import Chart
+from autopilot.state import SectorScan
 
 #: A scan older than this (simulation seconds) than the navigation state shows nothing.
 SCAN_TIMEOUT_S = 0.5

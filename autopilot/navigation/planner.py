@@ -1,5 +1,5 @@
 """The formation leader's global route: the Fast Marching Method (FMM, paper sec. II.A) and the
-Fast Marching Square method (FMS, paper sec. II.B) on a :class:`~autopilot.chart.Chart`.
+Fast Marching Square method (FMS, paper sec. II.B) on a :class:`~autopilot.navigation.chart.Chart`.
 
 Both solve the eikonal equation (paper eq. 1)
 
@@ -45,7 +45,7 @@ The dense path is then reduced (Douglas-Peucker on clearance rather than on devi
 shortcut between two dense points is kept if it crosses no land cell and its clearance stays at
 least the least clearance of the dense stretch it replaces, less ``REDUCTION_TOLERANCE_CELLS``.
 
-Pure functions; no module-level mutable state; no plotting here (see ``autopilot.figures``).
+Pure functions; no module-level mutable state; no plotting here (see ``autopilot.ground.figures``).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
-from autopilot.chart import Chart
+from autopilot.navigation.chart import Chart
 
 METHODS = ("fms", "fmm", "direct")
 

@@ -2,7 +2,7 @@
 commands back in, never in the way of an autopilot.
 
 **Two sides, one process.** The *MAVLink side* is a ground station
-(:class:`autopilot.gcs.GroundStation`, system id 245 by default, so it coexists with
+(:class:`autopilot.ground.station.GroundStation`, system id 245 by default, so it coexists with
 QGroundControl or ``fleetpilot gcs`` as 255): with a scenario it talks to each vessel's own GCS
 port, ``127.0.0.1:FleetPorts(port_base).vessel_gcs(sysid)``, heartbeating there at 1 Hz so the
 vessel streams its telemetry back (ArduPilot style); without one it listens on ``--connect``
@@ -64,15 +64,15 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.formation import formation_slots_fwd_stbd_m
-from autopilot.gcs import (
+from autopilot.formation.consensus import formation_slots_fwd_stbd_m
+from autopilot.ground.station import (
     SLOT_ERROR_VALUE_NAME, GcsError, GcsParams, GroundStation, Refused, StatusEvent, VesselTelemetry, mode_name,
     slot_error_m,
 )
 from autopilot.geo import GeoOrigin
-from autopilot.link import Address, parse_udp_url
+from autopilot.mavlink.link import Address, parse_udp_url
 from autopilot.ports import FleetPorts
-from autopilot.report import AVOID_ENTER, AVOID_LEAVE, VIRTUAL_OBSTACLE, parse_event_text
+from autopilot.ground.report import AVOID_ENTER, AVOID_LEAVE, VIRTUAL_OBSTACLE, parse_event_text
 from autopilot.scenario import Scenario
 
 if TYPE_CHECKING:
@@ -160,7 +160,7 @@ class BridgeSetup:
     fleet: str = DEFAULT_FLEET
     scenario: Scenario | None = None
     ports: FleetPorts = FleetPorts()
-    #: without a scenario: a pymavlink-style UDP URL (autopilot.link.parse_udp_url)
+    #: without a scenario: a pymavlink-style UDP URL (autopilot.mavlink.link.parse_udp_url)
     connect_url: str | None = None
     sim_events_path: Path | None = None
 
@@ -295,7 +295,7 @@ def event_payload(*, t_s: float | None, sysid: int | None, kind: str, text: str,
 
 def statustext_event(text: str) -> tuple[str, dict[str, Any]]:
     """The event kind of a vessel's STATUSTEXT, and extra fields: formation events through
-    :func:`autopilot.report.parse_event_text` (``AVOID enter``/``AVOID leave``/``VOBST x= y=``
+    :func:`autopilot.ground.report.parse_event_text` (``AVOID enter``/``AVOID leave``/``VOBST x= y=``
     and the human texts of autopilot/avoidance.py; a virtual obstacle adds ``xy_m``), ``Mission
     accepted...`` (autopilot/mission.py), any text containing "failsafe" (any case), else
     ``statustext``."""

@@ -8,7 +8,7 @@ SIGKILL; it is idempotent and also runs synchronously (:meth:`FleetProcesses.kil
 error, Ctrl-C or SIGTERM anywhere leaves no orphan process and no bound port.
 
 :func:`fly_scenario` is the mission, through the same ground-station code ``fleetpilot gcs``
-uses (:mod:`autopilot.gcs`): wait for every vessel's heartbeat on the ground-station output port
+uses (:mod:`autopilot.ground.station`): wait for every vessel's heartbeat on the ground-station output port
 (bounded), wait until each knows its position, upload the scenario's mission to the leader, arm
 every vessel, start (leader AUTO + MISSION_START, followers FOLLOW), then watch until the
 mission ends (the leader reached its last waypoint and holds), the scenario's ``time_limit_s``
@@ -16,7 +16,7 @@ of simulation time passes (the vessels' ``time_boot_ms``), the wall-clock timeou
 process dies.
 
 :func:`run_fleet` puts the two together for ``fleetpilot run`` and writes the outputs
-(:mod:`autopilot.report`).
+(:mod:`autopilot.ground.report`).
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ class FleetProcesses:
     ports: FleetPorts
     out_dir: Path
     speedup: str = "max"
-    mqtt_url: str | None = None  # also start the MQTT bridge (autopilot.bridge), not critical
+    mqtt_url: str | None = None  # also start the MQTT bridge (autopilot.ground.bridge), not critical
     children: list[_Child] = field(default_factory=list)
 
     def commands(self) -> list[tuple[str, list[str]]]:
@@ -104,7 +104,7 @@ class FleetProcesses:
                 "vessel", scenario, "--sysid", str(v.sysid), "--port-base", port_base,
                 "--state-dir", str(self.out_dir / "state" / f"vessel-{v.sysid}")]))
         if self.mqtt_url is not None:
-            from autopilot.bridge import bridge_command
+            from autopilot.ground.bridge import bridge_command
 
             cmds.append(("bridge", bridge_command(
                 mqtt_url=self.mqtt_url, scenario_path=self.scenario_path, port_base=self.ports.port_base,
@@ -174,7 +174,7 @@ class FleetProcesses:
 # ------------------------------------------------------------------------------------------------
 async def wait_for_positions(gcs, sysids, *, timeout_s: float) -> None:
     """Until every vessel has reported a position (its simulator state has arrived)."""
-    from autopilot.gcs import VesselNotFound
+    from autopilot.ground.station import VesselNotFound
 
     try:
         async with asyncio.timeout(timeout_s):
@@ -198,10 +198,10 @@ async def fly_scenario(
 ) -> Outcome:
     """Fly the scenario's mission with the fleet ``gcs`` talks to (see the module's docstring);
     ``on_tick`` is called every watch period (progress), ``on_note`` with each step's line.
-    Raises :class:`autopilot.gcs.GcsError` when a step is refused or unanswered and
+    Raises :class:`autopilot.ground.station.GcsError` when a step is refused or unanswered and
     :class:`FleetError` when a process dies before the mission starts."""
-    from autopilot import gcs as ground
-    from autopilot.missionfile import scenario_mission
+    from autopilot.ground import station as ground
+    from autopilot.ground.missionfile import scenario_mission
 
     note = on_note or (lambda text: None)
     sysids = [v.sysid for v in scenario.vessels]
@@ -277,7 +277,7 @@ class RunOptions:
     speedup: str = "max"
     timeout_s: float | None = None  # None: the scenario's time limit + WALL_TIMEOUT_MARGIN_S
     plots: bool = True
-    mqtt_url: str | None = None  # publish the fleet to this MQTT broker (autopilot.bridge)
+    mqtt_url: str | None = None  # publish the fleet to this MQTT broker (autopilot.ground.bridge)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -318,9 +318,9 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
     :class:`autopilot.cli.gcs.FleetView`) shows progress. Cancellation (Ctrl-C, SIGTERM) stops
     the fleet just the same and returns an interrupted result."""
     from autopilot.cli.gcs import ViewGeometry
-    from autopilot.gcs import GcsError, GroundStation
-    from autopilot.missionfile import scenario_mission
-    from autopilot.report import GCS_EVENTS_FILE, write_report
+    from autopilot.ground.station import GcsError, GroundStation
+    from autopilot.ground.missionfile import scenario_mission
+    from autopilot.ground.report import GCS_EVENTS_FILE, write_report
 
     scenario = options.scenario
     ports = FleetPorts(port_base=options.port_base)

@@ -4,17 +4,17 @@ vessel process feeds it each HIL state and carries out what it asks (plan a rout
 
 Per state (:meth:`Helm.step`):
 
-1. the mode's set-point (:mod:`autopilot.modes`): station keeping in HOLD/LOITER/GUIDED and
+1. the mode's set-point (:mod:`autopilot.mavlink.modes`): station keeping in HOLD/LOITER/GUIDED and
    while a route is being planned (a re-plan keeps the route in force until the new one comes);
-   LOS guidance (:mod:`autopilot.guidance`) along the planned route in AUTO and RTL, at
+   LOS guidance (:mod:`autopilot.navigation.guidance`) along the planned route in AUTO and RTL, at
    ``CRUISE_SPEED`` or the speed the process gives (the leader's pace); in FOLLOW the
-   formation's set-point the process gives (:mod:`autopilot.follower`), else station keeping;
+   formation's set-point the process gives (:mod:`autopilot.formation.follower`), else station keeping;
 2. mission progress: a mission waypoint is reached within ``WP_RADIUS`` of it or once the
    route's vertex nearest to it is passed (MISSION_ITEM_REACHED); at the last one the vessel
    goes to HOLD there;
 3. the chart guard: close to the chart's edge (``CHART_MARGIN_M``), moving outward and not
    bound for a target further out, the vessel goes to HOLD (never leave the chart);
-4. the heading and speed controllers (:mod:`autopilot.controllers`); the heading command is
+4. the heading and speed controllers (:mod:`autopilot.navigation.controllers`); the heading command is
    the course command corrected by the measured crab angle beta = course - heading (Fossen
    2021, sec. 12.4: psi_d = chi_d - beta), so current and drift do not bias the track.
 
@@ -27,15 +27,16 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from autopilot.chart import Chart
-from autopilot.controllers import (
+from autopilot.navigation.chart import Chart
+from autopilot.navigation.controllers import (
     PidState, heading_gains, rudder_for_heading, speed_gains, throttle_for_speed,
 )
 from autopilot.geo import wrap_pi
-from autopilot.guidance import los_command
-from autopilot.hil import NavState
-from autopilot.modes import Mode, Setpoint, station_keeping_setpoint
-from autopilot.params import Params
+from autopilot.navigation.guidance import los_command
+from autopilot.state import NavState
+from autopilot.mavlink.modes import Mode
+from autopilot.navigation.setpoint import Setpoint, station_keeping_setpoint
+from autopilot.vessel.params import Params
 
 Point = tuple[float, float]
 #: Below this speed over ground the crab angle is not measurable; taken as 0.
@@ -239,7 +240,7 @@ class Helm:
              cruise_speed_mps: float | None = None) -> HelmOutput:
         """Rudder and throttle for this navigation state, and what happened.
 
-        ``follow`` is FOLLOW's set-point (the formation's: :mod:`autopilot.follower`); without
+        ``follow`` is FOLLOW's set-point (the formation's: :mod:`autopilot.formation.follower`); without
         one FOLLOW keeps station. ``cruise_speed_mps`` replaces ``CRUISE_SPEED`` on the route
         this step (the leader's pace, or slowing while it re-plans)."""
         dt = 0.0 if self._last_time_s is None else nav.time_s - self._last_time_s

@@ -12,7 +12,7 @@ model; Astrom and Murray, Feedback Systems, 2nd ed., sec. 11.3 for the windup fi
 - explicit state: a :class:`PidState` goes in and a new one comes out; nothing is mutated.
 
 Sign conventions: heading and course in radians clockwise from north, yaw rate positive
-clockwise; rudder +1 swings the bow clockwise (autopilot.hil); throttle +1 full ahead.
+clockwise; rudder +1 swings the bow clockwise (autopilot.mavlink.hil); throttle +1 full ahead.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 
 from autopilot.geo import wrap_pi
-from autopilot.params import Params
+from autopilot.vessel.params import Params
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -38,13 +38,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.chart import Chart
-from autopilot.link import Address
+from autopilot.navigation.chart import Chart
+from autopilot.mavlink.link import Address
+from autopilot.mavlink.mission_items import MissionItemInt, NonFinitePosition
 
 #: Items a mission may hold, home included.
 MAX_ITEMS = 500
@@ -69,73 +70,7 @@ class MissionRefusal(ValueError):
         self.result = result
 
 
-@dataclass(frozen=True, kw_only=True)
-class MissionItem:
-    """One mission item as the _INT messages carry it (x = latitude degE7, y = longitude degE7,
-    z = altitude m, ignored on the water)."""
-
-    seq: int
-    frame: int
-    command: int
-    current: int = 0
-    autocontinue: int = 1
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: int = 0
-    y: int = 0
-    z: float = 0.0
-
-    @property
-    def lat_deg(self) -> float:
-        return self.x * 1e-7
-
-    @property
-    def lon_deg(self) -> float:
-        return self.y * 1e-7
-
-    @classmethod
-    def from_message(cls, msg: mavlink.MAVLink_message) -> "MissionItem":
-        """From MISSION_ITEM_INT or (legacy, float degrees) MISSION_ITEM; raises
-        MissionRefusal for a non-finite position."""
-        if msg.get_type() == "MISSION_ITEM":
-            if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
-                raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X, f"item {msg.seq}: position is not a number")
-            x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
-        else:
-            x, y = int(msg.x), int(msg.y)
-        return cls(seq=int(msg.seq), frame=int(msg.frame), command=int(msg.command), current=int(msg.current),
-                   autocontinue=int(msg.autocontinue), param1=float(msg.param1), param2=float(msg.param2),
-                   param3=float(msg.param3), param4=float(msg.param4), x=x, y=y, z=float(msg.z))
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "MissionItem":
-        return cls(**{k: data[k] for k in cls.__dataclass_fields__})
-
-    def as_int_message(self, *, target_system: int, target_component: int) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y,
-            self.z, mavlink.MAV_MISSION_TYPE_MISSION)
-
-    def as_float_message(self, *, target_system: int, target_component: int) -> mavlink.MAVLink_message:
-        return mavlink.MAVLink_mission_item_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.lat_deg,
-            self.lon_deg, self.z, mavlink.MAV_MISSION_TYPE_MISSION)
-
-
-def home_item(*, lat_deg: float, lon_deg: float) -> MissionItem:
-    """Item 0 as the vehicle reports it: its home."""
-    return MissionItem(seq=0, frame=mavlink.MAV_FRAME_GLOBAL, command=mavlink.MAV_CMD_NAV_WAYPOINT,
-                       x=int(round(lat_deg * 1e7)), y=int(round(lon_deg * 1e7)))
-
-
-def check_item(item: MissionItem, chart: Chart) -> Point | None:
+def check_item(item: MissionItemInt, chart: Chart) -> Point | None:
     """Validate one item; its local position (None for item 0, home, which the vehicle sets
     itself). Raises :class:`MissionRefusal` with the result code and the reason."""
     if item.frame not in GLOBAL_FRAMES:
@@ -165,7 +100,7 @@ class Mission:
     """A valid mission: the items as received (item 0 the uploaded home, ignored) and the
     waypoints of items 1.. in local metres. ``version`` increases with every commit."""
 
-    items: tuple[MissionItem, ...] = ()
+    items: tuple[MissionItemInt, ...] = ()
     waypoints_xy_m: tuple[Point, ...] = ()
     version: int = 0
 
@@ -182,7 +117,7 @@ class Mission:
         return [item.to_dict() for item in self.items]
 
 
-def build_mission(items: list[MissionItem], chart: Chart, *, version: int) -> Mission:
+def build_mission(items: list[MissionItemInt], chart: Chart, *, version: int) -> Mission:
     """Validate every item (in sequence) and make a :class:`Mission`; raises MissionRefusal."""
     if len(items) > MAX_ITEMS:
         raise MissionRefusal(mavlink.MAV_MISSION_NO_SPACE, f"{len(items)} items: at most {MAX_ITEMS} fit")
@@ -199,7 +134,7 @@ def build_mission(items: list[MissionItem], chart: Chart, *, version: int) -> Mi
 def mission_from_json(items_json: list[dict[str, Any]], chart: Chart, *, version: int) -> Mission:
     """A stored mission re-validated against today's chart; raises MissionRefusal or
     (malformed file) KeyError/TypeError/ValueError."""
-    return build_mission([MissionItem.from_dict(d) for d in items_json], chart, version=version)
+    return build_mission([MissionItemInt.from_dict(d) for d in items_json], chart, version=version)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -218,7 +153,7 @@ class Client:
 class _Upload:
     client: Client
     count: int
-    items: list[MissionItem] = field(default_factory=list)
+    items: list[MissionItemInt] = field(default_factory=list)
     legacy: bool = False
     last_activity_s: float = 0.0
     retries: int = 0
@@ -238,7 +173,7 @@ class MissionServer:
     timeouts are the ground station's, in real time)."""
 
     def __init__(self, *, sysid: int, compid: int, chart: Chart, mission: Mission, send: Send,
-                 announce: Announce, commit: Commit, home: Callable[[], MissionItem],
+                 announce: Announce, commit: Commit, home: Callable[[], MissionItemInt],
                  accept_from: frozenset[int] | None = None, name: str = "Mission") -> None:
         self.sysid, self.compid = sysid, compid
         self.chart = chart
@@ -346,7 +281,10 @@ class MissionServer:
             self._request(up)  # out of order (or a duplicate): ask again for the one we need
             return
         try:
-            item = MissionItem.from_message(msg)
+            try:
+                item = MissionItemInt.from_message(msg)
+            except NonFinitePosition as exc:
+                raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X, str(exc)) from None
             check_item(item, self.chart)
         except MissionRefusal as refusal:
             self._upload = None
@@ -361,7 +299,7 @@ class MissionServer:
         self._upload = None
         self._finish(client, up.items)
 
-    def _finish(self, client: Client, items: list[MissionItem]) -> None:
+    def _finish(self, client: Client, items: list[MissionItemInt]) -> None:
         try:
             mission = build_mission(items, self.chart, version=self.mission.version + 1)
         except MissionRefusal as refusal:
@@ -388,7 +326,7 @@ class MissionServer:
         self._send(cls(up.client.sysid, up.client.compid, seq, mavlink.MAV_MISSION_TYPE_MISSION), up.client.addr)
 
     # -- download, clear ---------------------------------------------------------------------
-    def _items_for_download(self) -> list[MissionItem]:
+    def _items_for_download(self) -> list[MissionItemInt]:
         if not self.mission.items:
             return []
         return [self._home()] + list(self.mission.items[1:])
@@ -405,9 +343,9 @@ class MissionServer:
             return
         item = items[msg.seq]
         if msg.get_type() == "MISSION_REQUEST":
-            reply = item.as_float_message(target_system=client.sysid, target_component=client.compid)
+            reply = item.to_message(target_system=client.sysid, target_component=client.compid, as_int=False)
         else:
-            reply = item.as_int_message(target_system=client.sysid, target_component=client.compid)
+            reply = item.to_message(target_system=client.sysid, target_component=client.compid)
         self._send(reply, client.addr)
 
     def _on_clear(self, msg, client: Client, now_s: float) -> None:

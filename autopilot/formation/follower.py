@@ -1,6 +1,6 @@
 """A follower in FOLLOW mode: its slot in the V kept by consensus, the improved APF when
 anything is within the influence distance, and its peers kept at a distance (issue 5 items
-3-6). Synchronous and deterministic, like :mod:`autopilot.helm`: no sockets and no clock of its
+3-6). Synchronous and deterministic, like :mod:`autopilot.navigation.helm`: no sockets and no clock of its
 own; the vessel process feeds it each navigation state with what reached it over MAVLink (the
 peer table, the range sensor's view) and hands the set-point it returns to the helm.
 
@@ -8,26 +8,26 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
 
 1. **The leader** (:class:`LeaderEstimate`): from its peer entry when fresh (dead-reckoned from
    its receipt to ``t``), its course over ground (heading below 0.05 m/s: the slots' rule) and
-   its rate of turn estimated from successive reports (:class:`autopilot.formation.TurnRateEstimate`);
+   its rate of turn estimated from successive reports (:class:`autopilot.formation.consensus.TurnRateEstimate`);
    when it is stale, its last known state propagated along its route
-   (:func:`autopilot.formation.propagate_along_route`), else straight on at its last velocity.
-2. **The law** (:func:`autopilot.formation.choose_formation_source`): consensus over the fresh
+   (:func:`autopilot.formation.consensus.propagate_along_route`), else straight on at its last velocity.
+2. **The law** (:func:`autopilot.formation.consensus.choose_formation_source`): consensus over the fresh
    vessels it ``listens_to``; the leader alone; the leader dead-reckoned along its route; or
    nothing (hold). Every change is announced once (a :class:`FollowEvent`).
-3. **The slot** eta_i (:func:`autopilot.formation.slot_offset_xy_m`) rotated with the leader's
-   course, and its rate eta_i' (:func:`autopilot.formation.slot_velocity_xy_mps`).
-4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus_velocity_mps`):
+3. **The slot** eta_i (:func:`autopilot.formation.consensus.slot_offset_xy_m`) rotated with the leader's
+   course, and its rate eta_i' (:func:`autopilot.formation.consensus.slot_velocity_xy_mps`).
+4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
    ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
-5. **Avoidance** (paper sec. IV, :func:`autopilot.avoidance.step_avoidance`) with the slot as
+5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.apf.step_avoidance`) with the slot as
    goal and ``v_L + eta_i'`` as the goal's velocity, over what the lookout shows: while it
    avoids, its command replaces the consensus one.
-6. **Peers** (:func:`autopilot.avoidance.peer_repulsion`): the fresh peers, dead-reckoned to
+6. **Peers** (:func:`autopilot.formation.apf.peer_repulsion`): the fresh peers, dead-reckoned to
    ``t``, closer than ``PEER_SAFE_DIST`` push it away; the sum is bounded by ``FORM_SPD_MAX``.
 7. **Set-point**: the velocity as course (over ground) and speed for the helm's controllers
-   (:func:`autopilot.formation.velocity_to_setpoints`).
+   (:func:`autopilot.formation.consensus.velocity_to_setpoints`).
 
 Local frame x east, y north, metres; velocities (east, north) m/s; angles radians clockwise
-from north. Parameters are the vessel's (``autopilot.params``), turned into the laws' frozen
+from north. Parameters are the vessel's (``autopilot.vessel.params``), turned into the laws' frozen
 dataclasses with their ``from_params``.
 """
 
@@ -39,20 +39,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.avoidance import (
+from autopilot.formation.apf import (
     ApfParams, AvoidanceEntered, AvoidanceEvent, AvoidanceState, PeerRepulsionParams, peer_repulsion, step_avoidance,
 )
-from autopilot.formation import (
+from autopilot.formation.consensus import (
     FormationChoice, FormationGains, FormationSource, TurnRateEstimate, choose_formation_source,
     consensus_velocity_mps, course_over_ground_rad, propagate_along_route, saturate_velocity_mps,
     slot_offset_xy_m, slot_tracking_velocity_mps, slot_velocity_xy_mps, velocity_to_setpoints,
 )
 from autopilot.geo import wrap_pi
-from autopilot.hil import NavState
-from autopilot.lookout import Obstacles
-from autopilot.modes import Setpoint
-from autopilot.params import Params
-from autopilot.peers import PeerState, PeerTable
+from autopilot.state import NavState
+from autopilot.formation.lookout import Obstacles
+from autopilot.navigation.setpoint import Setpoint
+from autopilot.vessel.params import Params
+from autopilot.formation.peers import PeerState, PeerTable
 
 Point = tuple[float, float]
 #: MAV_SEVERITY_NOTICE / INFO / WARNING

@@ -1,5 +1,5 @@
 """Mission files: QGroundControl ``.plan`` JSON and ``QGC WPL 110`` ``.waypoints`` text, read
-into (and written from) one typed list of :class:`MissionItem`, plus the mission of a scenario.
+into (and written from) one typed list of :class:`MissionFileItem`, plus the mission of a scenario.
 
 The items are what the MAVLink mission protocol carries (MISSION_ITEM_INT): ``seq``, ``frame``
 (MAV_FRAME), ``command`` (MAV_CMD), ``params`` 1-4, the position and ``autocontinue``. Item 0 is
@@ -12,7 +12,7 @@ home, as ArduPilot's mission protocol has it (REFERENCE.md, "Mission protocol"):
   meaning NaN) become items 1..n, as QGroundControl uploads them to ArduPilot.
 
 Positions are WGS84 degrees and metres of altitude (SI here; the ``degE7`` of MISSION_ITEM_INT
-appear only in :func:`item_int_message` and :func:`item_from_message`, at the link). Only global
+appear only in :func:`to_wire` and :func:`from_wire`, with :class:`autopilot.mavlink.mission_items.MissionItemInt`, the wire's item). Only global
 frames and MAV_FRAME_MISSION are accepted: a surface vessel's mission is on the chart.
 
 A file that cannot be used raises :class:`MissionFileError`, whose ``str()`` is one line naming
@@ -31,6 +31,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.mavlink.mission_items import MissionItemInt, degE7
 from autopilot.scenario import Scenario, ScenarioError
 
 WPL_HEADER = "QGC WPL 110"
@@ -61,7 +62,7 @@ class MissionFileError(ScenarioError):
 
 
 @dataclass(frozen=True, kw_only=True)
-class MissionItem:
+class MissionFileItem:
     """One mission item (MAVLink MISSION_ITEM_INT, in SI).
 
     ``params`` are param1-param4 (their meaning is the command's: for MAV_CMD_NAV_WAYPOINT,
@@ -107,7 +108,7 @@ class MissionItem:
         return mavlink.enums["MAV_CMD"][self.command].name
 
 
-Mission = tuple[MissionItem, ...]
+Mission = tuple[MissionFileItem, ...]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -139,7 +140,7 @@ def parse_waypoints(text: str, *, path: Path) -> Mission:
     separated fields ``INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE``;
     ``#`` comments and blank lines are skipped, as pymavlink's ``mavwp`` does."""
     lines = text.splitlines()
-    items: list[MissionItem] = []
+    items: list[MissionFileItem] = []
     header_seen = False
     for number, raw in enumerate(lines, start=1):
         line = raw.strip()
@@ -229,7 +230,7 @@ def parse_plan(text: str, *, path: Path) -> Mission:
 
 def _make_item(path: Path, where: str, *, seq: int, frame: int, command: int,
                params: tuple[float, float, float, float], lat_deg: float, lon_deg: float, alt_m: float,
-               autocontinue: int, current: int) -> MissionItem:
+               autocontinue: int, current: int) -> MissionFileItem:
     if autocontinue not in (0, 1):
         raise MissionFileError(path, where, f"AUTOCONTINUE must be 0 or 1, got {autocontinue}")
     if current not in (0, 1):
@@ -246,7 +247,7 @@ def _make_item(path: Path, where: str, *, seq: int, frame: int, command: int,
         raise MissionFileError(path, where, f"({lat_deg:g}, {lon_deg:g}) is not a latitude/longitude in degrees")
     if frame not in GLOBAL_FRAMES and (lat_deg or lon_deg):
         raise MissionFileError(path, where, f"an item in frame {frame} has no position, but LAT/LON are given")
-    return MissionItem(seq=seq, frame=frame, command=command, params=params, lat_deg=lat_deg, lon_deg=lon_deg,
+    return MissionFileItem(seq=seq, frame=frame, command=command, params=params, lat_deg=lat_deg, lon_deg=lon_deg,
                        alt_m=alt_m, autocontinue=bool(autocontinue), current=bool(current))
 
 
@@ -275,7 +276,7 @@ def _is_int(value: Any) -> bool:
 # ------------------------------------------------------------------------------------------------
 # Writing
 # ------------------------------------------------------------------------------------------------
-def format_waypoints(items: Sequence[MissionItem]) -> str:
+def format_waypoints(items: Sequence[MissionFileItem]) -> str:
     """The ``QGC WPL 110`` text of a mission (pymavlink ``mavwp.save``'s layout, positions with
     8 decimals: about a millimetre)."""
     out = [WPL_HEADER]
@@ -289,7 +290,7 @@ def format_waypoints(items: Sequence[MissionItem]) -> str:
     return "\n".join(out) + "\n"
 
 
-def format_plan(items: Sequence[MissionItem], *, cruise_speed_mps: float = 7.7) -> str:
+def format_plan(items: Sequence[MissionFileItem], *, cruise_speed_mps: float = 7.7) -> str:
     """A QGroundControl ``.plan`` of a mission whose item 0 is home (ArduPilot Rover)."""
     if not items:
         raise ValueError("a .plan needs item 0 (home)")
@@ -314,7 +315,7 @@ def format_plan(items: Sequence[MissionItem], *, cruise_speed_mps: float = 7.7) 
     return json.dumps(plan, indent=4) + "\n"
 
 
-def write_mission_file(path: str | Path, items: Sequence[MissionItem]) -> None:
+def write_mission_file(path: str | Path, items: Sequence[MissionFileItem]) -> None:
     """Write ``.plan`` for a name ending in ``.plan``, else ``QGC WPL 110``."""
     path = Path(path)
     text = format_plan(items) if path.suffix == ".plan" else format_waypoints(items)
@@ -334,43 +335,36 @@ def scenario_mission(scenario: Scenario) -> Mission:
     the scenario's ``world.origin``), acceptance radius ``mission.acceptance_radius_m`` in param2."""
     geo = scenario.world.origin
     lat0, lon0 = geo.to_latlon_deg(*scenario.leader.xy_m)
-    items = [MissionItem(seq=0, frame=HOME_FRAME, command=mavlink.MAV_CMD_NAV_WAYPOINT,
+    items = [MissionFileItem(seq=0, frame=HOME_FRAME, command=mavlink.MAV_CMD_NAV_WAYPOINT,
                          lat_deg=lat0, lon_deg=lon0, current=True)]
     for x_m, y_m in scenario.mission.waypoints_xy_m:
         lat, lon = geo.to_latlon_deg(x_m, y_m)
-        items.append(MissionItem(
+        items.append(MissionFileItem(
             seq=len(items), frame=WAYPOINT_FRAME, command=mavlink.MAV_CMD_NAV_WAYPOINT,
             params=(0.0, scenario.mission.acceptance_radius_m, 0.0, 0.0), lat_deg=lat, lon_deg=lon,
         ))
     return tuple(items)
 
 
-def renumbered(items: Iterable[MissionItem]) -> Mission:
+def renumbered(items: Iterable[MissionFileItem]) -> Mission:
     """The items with ``seq`` 0, 1, 2, ... in order."""
     return tuple(replace(it, seq=i) for i, it in enumerate(items))
 
 
-def item_message(
-    item: MissionItem, *, target_system: int, target_component: int, as_int: bool = True,
-    mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION,
-) -> mavlink.MAVLink_mission_item_int_message | mavlink.MAVLink_mission_item_message:
-    """MISSION_ITEM_INT of an item (latitude / longitude in degE7), or with ``as_int=False``
-    the deprecated MISSION_ITEM (float degrees), for a vehicle that asks with MISSION_REQUEST."""
-    if as_int:
-        cls, lat, lon = mavlink.MAVLink_mission_item_int_message, round(item.lat_deg * 1e7), round(item.lon_deg * 1e7)
-    else:
-        cls, lat, lon = mavlink.MAVLink_mission_item_message, item.lat_deg, item.lon_deg
-    return cls(target_system, target_component, item.seq, item.frame, item.command, int(item.current),
-               int(item.autocontinue), *item.params, lat, lon, float(item.alt_m), mission_type)
+def to_wire(item: MissionFileItem) -> MissionItemInt:
+    """The item as the mission protocol carries it (latitude / longitude in degE7)."""
+    return MissionItemInt(seq=item.seq, frame=item.frame, command=item.command, current=int(item.current),
+                          autocontinue=int(item.autocontinue), param1=item.params[0], param2=item.params[1],
+                          param3=item.params[2], param4=item.params[3], x=degE7(item.lat_deg),
+                          y=degE7(item.lon_deg), z=float(item.alt_m))
 
 
-def item_from_message(msg: mavlink.MAVLink_message) -> MissionItem:
-    """A MISSION_ITEM_INT (degE7) or MISSION_ITEM (degrees) as an item; raises ValueError for
-    an item this module cannot represent (a local frame, an unknown command)."""
-    scale = 1e-7 if msg.get_type() == "MISSION_ITEM_INT" else 1.0
-    return MissionItem(
-        seq=msg.seq, frame=msg.frame, command=msg.command,
-        params=(float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)),
-        lat_deg=msg.x * scale, lon_deg=msg.y * scale, alt_m=float(msg.z),
-        autocontinue=bool(msg.autocontinue), current=bool(msg.current),
+def from_wire(item: MissionItemInt) -> MissionFileItem:
+    """A wire item as a file item; raises ValueError for an item this module cannot represent
+    (a local frame, an unknown command)."""
+    return MissionFileItem(
+        seq=item.seq, frame=item.frame, command=item.command,
+        params=(float(item.param1), float(item.param2), float(item.param3), float(item.param4)),
+        lat_deg=item.lat_deg, lon_deg=item.lon_deg, alt_m=float(item.z),
+        autocontinue=bool(item.autocontinue), current=bool(item.current),
     )

@@ -5,17 +5,17 @@ sockets, no clock): the vessel process calls it each navigation state in AUTO an
 what it asks (re-plan on :attr:`Leader.chart`, send the new route to the followers).
 
 **Found obstacles** (:meth:`Leader.look`): the range sensor's returns, the peers already taken
-out (:mod:`autopilot.lookout`), are grouped into objects (:func:`autopilot.lookout.sensed_objects`:
+out (:mod:`autopilot.formation.lookout`), are grouped into objects (:func:`autopilot.formation.lookout.sensed_objects`:
 a disc behind the nearest return with half the returns' extent as radius). An object not
 already on the chart is marked as land, a disc of its radius plus ``RPL_MARGIN``
-(:meth:`autopilot.chart.Chart.with_land_discs`), never reaching the leader itself; if the rest
+(:meth:`autopilot.navigation.chart.Chart.with_land_discs`), never reaching the leader itself; if the rest
 of the route (from the leader's position on) passes within ``RPL_DIST`` of its edge, the leader
 re-plans from where it is around everything marked so far (``RPL_DIST = 0``: never). The paper
 leaves the leader's own obstacles open (sec. V.B); the default ``RPL_DIST`` is the influence
 distance, so the leader re-plans for what would make its followers avoid.
 
 **Pace** (:meth:`Leader.cruise_speed_mps`): ``CRUISE_SPEED`` times
-:func:`autopilot.formation.leader_pace_factor` of the fresh followers' slot errors (their
+:func:`autopilot.formation.consensus.leader_pace_factor` of the fresh followers' slot errors (their
 positions from the peer table against their slots about the leader), with ``FORM_PACE`` per
 km beyond the formation's tolerance, never below ``FORM_PACE_MIN`` of the cruise speed.
 
@@ -30,12 +30,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.chart import Chart
-from autopilot.formation import leader_pace_factor, slot_offset_xy_m
-from autopilot.hil import NavState
-from autopilot.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, sensed_objects
-from autopilot.params import Params
-from autopilot.peers import PeerTable
+from autopilot.navigation.chart import Chart
+from autopilot.formation.consensus import leader_pace_factor, slot_offset_xy_m
+from autopilot.state import NavState
+from autopilot.formation.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, sensed_objects
+from autopilot.vessel.params import Params
+from autopilot.formation.peers import PeerTable
 
 Point = tuple[float, float]
 #: While a re-plan is under way the leader keeps its route at this fraction of its speed.
@@ -54,7 +54,7 @@ class MarkedObstacle:
 
     @property
     def text(self) -> str:
-        """The STATUSTEXT (agreed format, ``autopilot.report.parse_event_text``): a re-plan
+        """The STATUSTEXT (agreed format, ``autopilot.ground.report.parse_event_text``): a re-plan
         ``REPLAN x=<x_m> y=<y_m> r=<m> t=<s>``; an obstacle marked without one ``OBST ...``."""
         word = "REPLAN" if self.threat else "OBST"
         return (f"{word} x={self.centre_xy_m[0]:.1f} y={self.centre_xy_m[1]:.1f} r={self.radius_m:.0f} "
@@ -141,7 +141,7 @@ class Leader:
         80 % of the clearance from there to the nearest marked obstacle's edge. The speed map is
         then 1 where the leader is, so the new route goes round the obstacle from here instead
         of first running from it (back the way it came), m."""
-        from autopilot.planner import DEFAULT_SAFETY_DISTANCE_M
+        from autopilot.navigation.planner import DEFAULT_SAFETY_DISTANCE_M
 
         mission = self.safety_distance_m if self.safety_distance_m is not None else DEFAULT_SAFETY_DISTANCE_M
         clearance = min((math.dist(xy_m, m.centre_xy_m) - m.radius_m for m in self.marked), default=math.inf)

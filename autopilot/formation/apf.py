@@ -56,8 +56,8 @@ from numpy.typing import ArrayLike
 from scipy import sparse, spatial
 from scipy.sparse import csgraph
 
-from autopilot.chart import Chart
-from autopilot.scenario import KNOT_MPS
+from autopilot.navigation.chart import Chart
+from autopilot.units import KNOT_MPS
 
 
 # ------------------------------------------------------------------------------------------------
@@ -152,7 +152,7 @@ class ApfParams:
 
     @classmethod
     def from_params(cls, params: Mapping[str, float]) -> "ApfParams":
-        """The APF of the vessel parameters in force (``autopilot.params``: the ``APF_*`` rows
+        """The APF of the vessel parameters in force (``autopilot.vessel.params``: the ``APF_*`` rows
         of :data:`APF_PARAM_NAMES`, and ``FORM_SPD_MAX`` as the speed limit); the fields not
         in the table keep their defaults. Raises ValueError as the constructor does."""
         values: dict[str, float | int] = {f: float(params[name]) for f, name in APF_PARAM_NAMES.items()}
@@ -160,7 +160,7 @@ class ApfParams:
         return cls(**values)
 
 
-#: ApfParams field -> the vessel parameter (autopilot.params) it is built from.
+#: ApfParams field -> the vessel parameter (autopilot.vessel.params) it is built from.
 APF_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
     "attraction_gain_per_s": "APF_K_ATT",
     "repulsion_gain_m4_per_s": "APF_BETA",
@@ -209,7 +209,7 @@ class PeerRepulsionParams:
         return cls(**{f: float(params[name]) for f, name in PEER_PARAM_NAMES.items()})
 
 
-#: PeerRepulsionParams field -> the vessel parameter (autopilot.params) it is built from.
+#: PeerRepulsionParams field -> the vessel parameter (autopilot.vessel.params) it is built from.
 PEER_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
     "gain_m4_per_s": "PEER_BETA",
     "influence_m": "PEER_REP_DIST",
@@ -481,7 +481,7 @@ class AvoidanceEntered:
     @property
     def text(self) -> str:
         """For STATUSTEXT (at most 50 characters), in the agreed format that
-        ``autopilot.report.parse_event_text`` reads: ``AVOID enter t=<s> ...``."""
+        ``autopilot.ground.report.parse_event_text`` reads: ``AVOID enter t=<s> ...``."""
         return f"AVOID enter t={self.t_s:.1f} obstacle {self.clearance_m:.0f} m"
 
 

@@ -1,6 +1,6 @@
 """The vessel autopilot process: one vessel of the fleet as a MAVLink vehicle.
 
-One asyncio event loop; three :class:`~autopilot.link.MavEndpoint` sockets:
+One asyncio event loop; three :class:`~autopilot.mavlink.link.MavEndpoint` sockets:
 
 - **simulator link** (ephemeral port -> ``ports.sim_hil``): every HIL_STATE_QUATERNION is
   answered, in the same callback, by exactly one HIL_ACTUATOR_CONTROLS with the same
@@ -11,15 +11,15 @@ One asyncio event loop; three :class:`~autopilot.link.MavEndpoint` sockets:
   :data:`GCS_ADDRESS_TTL_S`. Mission, command and parameter protocols.
 - **peer link** (bound to ``ports.vessel_peer(sysid)``): this vessel's GLOBAL_POSITION_INT to
   every other vessel's peer port at 5 Hz of the vessel's clock; what peers send goes into an
-  :class:`autopilot.peers.PeerTable` (stamped on receipt, vessel clock) for the formation laws.
+  :class:`autopilot.formation.peers.PeerTable` (stamped on receipt, vessel clock) for the formation laws.
   The leader's route travels here too, with the mission protocol: whenever the leader plans or
   re-plans, it uploads the route (item 0 its home, then the route's points) to every follower,
-  the leader the client (:func:`autopilot.mission_client.upload_items`, one ``route-<sysid>``
+  the leader the client (:func:`autopilot.mavlink.mission_client.upload_items`, one ``route-<sysid>``
   loop per follower, so the lockstep answers keep flowing meanwhile); a follower's peer link runs
-  a :class:`autopilot.mission.MissionServer` that takes a route only from the leader's sysid
+  a :class:`autopilot.mavlink.mission_server.MissionServer` that takes a route only from the leader's sysid
   (anyone else gets MAV_MISSION_DENIED) and keeps it as the leader's route, not its own mission.
 
-Each HIL state goes through the vessel's :class:`autopilot.pilot.Pilot` (the lookout, the
+Each HIL state goes through the vessel's :class:`autopilot.vessel.pilot.Pilot` (the lookout, the
 follower's or leader's part in the formation, the helm), which gives the controls and the
 events to announce; a follower in FOLLOW also streams NAMED_VALUE_FLOAT ``SLOT_ERR`` at 1 Hz.
 
@@ -43,23 +43,26 @@ import signal
 import sys
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot import missionfile, telemetry
-from autopilot.helm import Helm, HelmEvent, PlanRequest
-from autopilot.hil import NavState, SectorScan, decode_hil_state, decode_obstacle_distance, encode_actuators
-from autopilot.link import Address, MavEndpoint, TlogWriter
-from autopilot.mission import Client, Mission, MissionRefusal, MissionServer, home_item, mission_from_json
-from autopilot.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
-from autopilot.modes import Mode, base_mode_flags, mode_name, system_status
-from autopilot.params import PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
-from autopilot.peers import PeerState, PeerTable
-from autopilot.pilot import Pilot
-from autopilot.persist import StateDir, StateFileError
+from autopilot.mavlink import telemetry
+from autopilot.navigation.helm import Helm, HelmEvent, PlanRequest
+from autopilot.mavlink.hil import decode_hil_state, decode_obstacle_distance, encode_actuators
+from autopilot.state import NavState, SectorScan
+from autopilot.mavlink.link import Address, MavEndpoint, TlogWriter
+from autopilot.mavlink.mission_items import MissionItemInt, degE7, home_item
+from autopilot.mavlink.mission_server import Client, Mission, MissionRefusal, MissionServer, mission_from_json
+from autopilot.mavlink.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
+from autopilot.mavlink.position import decode_global_position_int, global_position_int
+from autopilot.mavlink.modes import Mode, base_mode_flags, mode_name, system_status
+from autopilot.vessel.params import PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
+from autopilot.formation.peers import PeerState, PeerTable
+from autopilot.vessel.pilot import Pilot
+from autopilot.vessel.persist import StateDir, StateFileError
 from autopilot.ports import FleetPorts
 from autopilot.scenario import Scenario
 
@@ -144,7 +147,7 @@ class VesselProcess:
             accept_from=frozenset({leader}), name="Leader route")
         #: the leader's route as mission items (home first) and its version, for the followers
         self.route_followers = tuple(v.sysid for v in self.scenario.followers) if self.pilot.leader else ()
-        self._route_items: tuple[missionfile.MissionItem, ...] = ()
+        self._route_items: tuple[MissionItemInt, ...] = ()
         self._route_version = 0
         self._route_sent: dict[int, int] = {f: 0 for f in self.route_followers}
         self._route_wanted: dict[int, asyncio.Event] = {}
@@ -429,11 +432,11 @@ class VesselProcess:
         if src not in self._peer_sysids:
             self.invalid_peer_messages += 1
             return
-        xy = self.chart.local_of(msg.lat * 1e-7, msg.lon * 1e-7)
-        vel = (msg.vy * 0.01, msg.vx * 0.01)  # vy east, vx north
-        heading = math.radians(msg.hdg * 0.01) if msg.hdg != 65535 else math.atan2(vel[0], vel[1])
+        report = decode_global_position_int(msg)
+        xy = self.chart.local_of(report.lat_deg, report.lon_deg)
         try:
-            self.peers.update(PeerState(sysid=src, xy_m=xy, velocity_xy_mps=vel, heading_rad=heading,
+            self.peers.update(PeerState(sysid=src, xy_m=xy, velocity_xy_mps=report.vel_en_mps,
+                                        heading_rad=report.course_or_heading_rad,
                                         time_s=self.vessel_time_s))
         except ValueError:
             self.invalid_peer_messages += 1
@@ -448,12 +451,11 @@ class VesselProcess:
         if not self.route_followers:
             return
         home_lat, home_lon = self.chart.latlon_of(self.helm.home_xy_m)
-        items = [missionfile.MissionItem(seq=0, frame=missionfile.HOME_FRAME, command=mavlink.MAV_CMD_NAV_WAYPOINT,
-                                         lat_deg=home_lat, lon_deg=home_lon, current=True)]
+        items = [replace(home_item(lat_deg=home_lat, lon_deg=home_lon), current=1)]
         for xy in route_xy_m:
             lat, lon = self.chart.latlon_of(xy)
-            items.append(missionfile.MissionItem(seq=len(items), frame=missionfile.WAYPOINT_FRAME,
-                                                 command=mavlink.MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon))
+            items.append(MissionItemInt(seq=len(items), frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                        command=mavlink.MAV_CMD_NAV_WAYPOINT, x=degE7(lat), y=degE7(lon)))
         self._route_items = tuple(items)
         self._route_version += 1
         for event in self._route_wanted.values():
@@ -518,7 +520,7 @@ class VesselProcess:
             return
         self._peer_next_s = nav.time_s + telemetry.PEER_PERIOD_S
         dests = [(self.ports.host, self.ports.vessel_peer(v.sysid)) for v in self.scenario.vessels if v.sysid != self.sysid]
-        self._peer.send_to_all(telemetry.global_position_int(nav, time_s=nav.time_s), dests)
+        self._peer.send_to_all(global_position_int(nav, time_s=nav.time_s), dests)
 
     # ==========================================================================================
     # Ground-station link: telemetry
@@ -586,7 +588,7 @@ class VesselProcess:
         if nav is None:
             return None
         if name == "GLOBAL_POSITION_INT":
-            return telemetry.global_position_int(nav, time_s=time_s)
+            return global_position_int(nav, time_s=time_s)
         if name == "ATTITUDE":
             return telemetry.attitude(nav, time_s=time_s)
         if name == "VFR_HUD":
@@ -832,7 +834,7 @@ def plan_route(chart, request: PlanRequest, *, method: str, safety_distance_m: f
     """Plan with the project's planner (runs in a worker thread): the route's vertices, local
     metres, from ``request.start_xy_m`` through its waypoints; the request's own safety distance
     (a re-plan's) if it has one, else ``safety_distance_m``."""
-    from autopilot.planner import plan_mission_route
+    from autopilot.navigation.planner import plan_mission_route
 
     if request.safety_distance_m is not None:
         safety_distance_m = request.safety_distance_m

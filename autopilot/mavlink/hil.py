@@ -27,6 +27,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.geo import GeoOrigin, wrap_pi
+from autopilot.state import NavState, SectorScan
 
 RUDDER_INDEX = 2
 THROTTLE_INDEX = 3
@@ -39,34 +40,6 @@ UNKNOWN_CM = 65535
 def time_usec_of(time_s: float) -> int:
     """Simulation time in microseconds, rounded (the lockstep stamp)."""
     return int(round(time_s * 1e6))
-
-
-@dataclass(frozen=True, kw_only=True)
-class NavState:
-    """A vessel's navigation state from the simulator (its 'GPS and compass').
-
-    Local frame x east, y north, metres; angles radians clockwise from north."""
-
-    time_s: float
-    xy_m: tuple[float, float]
-    heading_rad: float
-    vel_xy_mps: tuple[float, float]  # over ground, east and north
-    yaw_rate_radps: float
-    water_speed_mps: float
-    lat_deg: float
-    lon_deg: float
-
-    @property
-    def speed_mps(self) -> float:
-        """Speed over ground."""
-        return math.hypot(*self.vel_xy_mps)
-
-    @property
-    def course_rad(self) -> float:
-        """Course over ground; the heading when (nearly) stopped."""
-        if self.speed_mps < 0.05:
-            return self.heading_rad
-        return wrap_pi(math.atan2(self.vel_xy_mps[0], self.vel_xy_mps[1]))
 
 
 def encode_hil_state(
@@ -96,7 +69,7 @@ def hil_state_args(
     geo: GeoOrigin,
 ) -> tuple:
     """HIL_STATE_QUATERNION's constructor arguments (MAVLink units) for this state: for
-    :func:`encode_hil_state`, or for :meth:`autopilot.link.MavEndpoint.send_args_together`,
+    :func:`encode_hil_state`, or for :meth:`autopilot.mavlink.link.MavEndpoint.send_args_together`,
     which frames them without building the message object."""
     lat_deg, lon_deg = geo.to_latlon_deg(xy_m[0], xy_m[1])
     half = 0.5 * heading_rad
@@ -157,7 +130,7 @@ def obstacle_distance_args(
     *, time_s: float, distances_m: np.ndarray, max_range_m: float, min_range_m: float = 1.0
 ) -> tuple:
     """OBSTACLE_DISTANCE's constructor arguments (cm) for a scan, as :func:`encode_obstacle_distance`
-    takes it: for it, or for :meth:`autopilot.link.MavEndpoint.send_args_together`."""
+    takes it: for it, or for :meth:`autopilot.mavlink.link.MavEndpoint.send_args_together`."""
     max_cm = int(round(max_range_m * 100.0))
     d = np.asarray(distances_m, dtype=float)
     if d.min() > max_range_m:  # nothing in range anywhere (a NaN fails this test): the usual scan
@@ -173,20 +146,6 @@ def obstacle_distance_args(
         int(SECTOR_INCREMENT_DEG), int(round(min_range_m * 100.0)), max_cm,
         SECTOR_INCREMENT_DEG, 0.0, mavlink.MAV_FRAME_GLOBAL,
     )
-
-
-@dataclass(frozen=True, kw_only=True)
-class SectorScan:
-    """A decoded OBSTACLE_DISTANCE: ranges in metres (``inf`` nothing in range, ``nan``
-    unknown), bearings of the sector centres in degrees, clockwise from north when
-    ``north_aligned`` else from the bow."""
-
-    time_s: float
-    distances_m: np.ndarray
-    increment_deg: float
-    angle_offset_deg: float
-    max_range_m: float
-    north_aligned: bool
 
 
 def decode_obstacle_distance(msg: mavlink.MAVLink_obstacle_distance_message) -> SectorScan:

@@ -25,7 +25,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from autopilot.geo import course_of, wrap_pi
-from autopilot.scenario import KNOT_MPS, FormationConfig
+from autopilot.scenario import FormationConfig
+from autopilot.units import KNOT_MPS
 
 
 def v_slots_fwd_stbd_m(
@@ -140,12 +141,12 @@ class FormationGains:
 
     @classmethod
     def from_params(cls, params: Mapping[str, float]) -> "FormationGains":
-        """The gains of the vessel parameters in force (``autopilot.params``:
+        """The gains of the vessel parameters in force (``autopilot.vessel.params``:
         :data:`FORMATION_PARAM_NAMES`). Raises ValueError as the constructor does."""
         return cls(**{f: float(params[name]) for f, name in FORMATION_PARAM_NAMES.items()})
 
 
-#: FormationGains field -> the vessel parameter (autopilot.params) it is built from.
+#: FormationGains field -> the vessel parameter (autopilot.vessel.params) it is built from.
 FORMATION_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
     "consensus_gain_per_s": "FORM_K",
     "max_speed_mps": "FORM_SPD_MAX",
@@ -369,7 +370,7 @@ def propagate_along_route(
 # ------------------------------------------------------------------------------------------------
 # The leader as the followers see it: its course over ground, its rate of turn, its pace
 # ------------------------------------------------------------------------------------------------
-#: Below this speed over ground the course is the heading (the slots' rule: autopilot.hil's
+#: Below this speed over ground the course is the heading (the slots' rule: autopilot.mavlink.hil's
 #: NavState.course_rad, and the simulator's ground-truth slot_error_m), m/s.
 COURSE_MIN_SPEED_MPS = 0.05
 

@@ -1,10 +1,10 @@
 """The pilot: one vessel's decisions per navigation state, put together from its parts (issue 5):
-the lookout (:mod:`autopilot.lookout`: the sensor's view without the peers, the chart's land),
-its part in the formation (:mod:`autopilot.follower` for a follower in FOLLOW,
-:mod:`autopilot.leader` for the leader in AUTO: found obstacles, re-planning, pace) and the
-helm (:mod:`autopilot.helm`: modes, mission, controllers). Synchronous and deterministic: no
+the lookout (:mod:`autopilot.formation.lookout`: the sensor's view without the peers, the chart's land),
+its part in the formation (:mod:`autopilot.formation.follower` for a follower in FOLLOW,
+:mod:`autopilot.formation.leader` for the leader in AUTO: found obstacles, re-planning, pace) and the
+helm (:mod:`autopilot.navigation.helm`: modes, mission, controllers). Synchronous and deterministic: no
 sockets, no clock of its own, so the same object flies a vessel process
-(:mod:`autopilot.vessel`) and an in-process closed loop with the simulator's models (tests).
+(:mod:`autopilot.vessel.process`) and an in-process closed loop with the simulator's models (tests).
 
 Per navigation state (:meth:`Pilot.step`):
 
@@ -22,16 +22,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from autopilot.chart import Chart
-from autopilot.follower import Follower
-from autopilot.formation import formation_slots_fwd_stbd_m
-from autopilot.helm import Helm, HelmEvent, HelmOutput
-from autopilot.hil import NavState, SectorScan
-from autopilot.leader import REPLAN_SPEED_FRACTION, Leader
-from autopilot.lookout import Lookout
-from autopilot.modes import Mode
-from autopilot.params import Params
-from autopilot.peers import PeerTable
+from autopilot.navigation.chart import Chart
+from autopilot.formation.follower import Follower
+from autopilot.formation.consensus import formation_slots_fwd_stbd_m
+from autopilot.navigation.helm import Helm, HelmEvent, HelmOutput
+from autopilot.state import NavState, SectorScan
+from autopilot.formation.leader import REPLAN_SPEED_FRACTION, Leader
+from autopilot.formation.lookout import Lookout
+from autopilot.mavlink.modes import Mode
+from autopilot.vessel.params import Params
+from autopilot.formation.peers import PeerTable
 from autopilot.scenario import Scenario
 
 

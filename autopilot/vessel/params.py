@@ -30,9 +30,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-from autopilot.avoidance import APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, PeerRepulsionParams
-from autopilot.formation import FORMATION_PARAM_NAMES, FormationGains
-from autopilot.scenario import KNOT_MPS, Scenario, ScenarioError
+from autopilot.formation.apf import APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, PeerRepulsionParams
+from autopilot.formation.consensus import FORMATION_PARAM_NAMES, FormationGains
+from autopilot.scenario import Scenario, ScenarioError
+from autopilot.units import KNOT_MPS
 
 #: MAVLink's limit on a parameter name (PARAM_SET.param_id is char[16]).
 PARAM_NAME_MAX_CHARS = 16
@@ -110,7 +111,7 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
               description="speed PI: throttle per metre of integrated speed error"),
     ParamSpec(name="SPD_IMAX", unit="1", min_value=0.0, max_value=1.0, default=0.3,
               description="speed PI: limit of the integral term, throttle units"),
-    # -- formation (issue 5; autopilot.formation.FormationGains.from_params) --------------
+    # -- formation (issue 5; autopilot.formation.consensus.FormationGains.from_params) --------------
     ParamSpec(name="FORM_K", unit="1/s", min_value=1e-4, max_value=1.0, default=0.008,
               description="consensus gain k of the formation law (paper eq. 23): the slot error "
                           "decays at k per unit in-degree, 1/s"),
@@ -124,7 +125,7 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
                           "its worst follower's slot error beyond the tolerance; 0 = off"),
     ParamSpec(name="FORM_PACE_MIN", unit="1", min_value=0.1, max_value=1.0, default=0.5,
               description="the leader's pace never drops below this fraction of CRUISE_SPEED"),
-    # -- improved APF (issue 5; autopilot.avoidance.ApfParams.from_params) -----------------
+    # -- improved APF (issue 5; autopilot.formation.apf.ApfParams.from_params) -----------------
     ParamSpec(name="APF_K_ATT", unit="1/s", min_value=1e-4, max_value=10.0, default=0.02,
               description="APF attraction gain k toward the slot (paper eq. 24-25): m/s per m, 1/s"),
     ParamSpec(name="APF_BETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=4.0e6,
@@ -150,7 +151,7 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
               description="leave avoidance after nothing has been in range for this long, s"),
     ParamSpec(name="APF_SPD_MIN", unit="m/s", min_value=0.1, max_value=10.0, default=2.0,
               description="least commanded speed in avoidance (keeps steerage), m/s"),
-    # -- peers (issue 5; autopilot.avoidance.PeerRepulsionParams.from_params) -------------
+    # -- peers (issue 5; autopilot.formation.apf.PeerRepulsionParams.from_params) -------------
     ParamSpec(name="PEER_SAFE_DIST", unit="m", min_value=0.0, max_value=2000.0, default=60.0,
               description="safety distance between vessels (centre to centre): the peer repulsion's "
                           "pole, eq. 27 with rho = distance - this, m"),

@@ -262,7 +262,7 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
 def leader_path_metrics(scenario: Scenario) -> dict[str, Any]:
     """``leader_path``: the route the leader plans for the scenario's mission (the same planner,
     chart and waypoints as the leader's AUTO), with this process's planning time."""
-    from autopilot.planner import NoRouteError, PlanInputError, plan_mission_route
+    from autopilot.navigation.planner import NoRouteError, PlanInputError, plan_mission_route
 
     mission = scenario.mission
     try:

@@ -1,6 +1,6 @@
 """The client side of the MAVLink mission protocol's upload, shared by the ground station
-(:meth:`autopilot.gcs.GroundStation.upload_mission`) and the leader sending its route to the
-followers over the peer link (:mod:`autopilot.vessel`).
+(:meth:`autopilot.ground.station.GroundStation.upload_mission`) and the leader sending its route to the
+followers over the peer link (:mod:`autopilot.vessel.process`).
 
 Upload (MAVLink developer guide, "Mission Protocol"; shared/REFERENCE.md): ``MISSION_COUNT`` ->
 answer every ``MISSION_REQUEST_INT`` (or the deprecated ``MISSION_REQUEST``, with the float
@@ -23,7 +23,7 @@ from collections.abc import Awaitable, Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.missionfile import MissionItem, item_message
+from autopilot.mavlink.mission_items import MissionItemInt
 
 #: The messages of the vehicle an upload waits for.
 UPLOAD_REPLIES = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
@@ -49,7 +49,7 @@ class TransferTimeout(Exception):
 
 
 async def upload_items(
-    items: Sequence[MissionItem],
+    items: Sequence[MissionItemInt],
     *,
     send: Send,
     receive: Receive,
@@ -85,6 +85,6 @@ async def upload_items(
             raise TransferRefused(int(msg.type))
         if not 0 <= msg.seq < len(items):
             continue  # a request for an item we never offered: the vehicle's own error
-        last = item_message(items[msg.seq], target_system=target_system, target_component=target_component,
-                            as_int=msg.get_type() == "MISSION_REQUEST_INT", mission_type=mission_type)
+        last = items[msg.seq].to_message(target_system=target_system, target_component=target_component,
+                                         as_int=msg.get_type() == "MISSION_REQUEST_INT", mission_type=mission_type)
         send(last)

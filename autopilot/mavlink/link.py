@@ -45,7 +45,7 @@ from typing import BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
-try:  # pymavlink's own choice of CRC (autopilot.link needs no more than pymavlink does)
+try:  # pymavlink's own choice of CRC (autopilot.mavlink.link needs no more than pymavlink does)
     from fastcrc.crc16 import mcrf4xx as _crc16
 except ImportError:  # pragma: no cover - pymavlink falls back to its pure-Python CRC too
     def _crc16(data: bytes, initial: int = 0xFFFF) -> int:

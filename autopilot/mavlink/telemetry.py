@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.hil import NavState
+from autopilot.mavlink.position import cdeg, time_boot_ms
+from autopilot.state import NavState
 
 #: stream -> period in seconds of the vessel's clock
 STREAM_PERIODS_S = {
@@ -69,22 +70,6 @@ class StreamSchedule:
         return out
 
 
-def time_boot_ms(time_s: float) -> int:
-    return int(max(0, min(2**32 - 1, round(time_s * 1000.0))))
-
-
-def _cdeg(angle_rad: float) -> int:
-    return int(round(math.degrees(angle_rad) * 100.0)) % 36000
-
-
-def global_position_int(nav: NavState, *, time_s: float) -> mavlink.MAVLink_message:
-    vx = max(-32768, min(32767, int(round(nav.vel_xy_mps[1] * 100.0))))
-    vy = max(-32768, min(32767, int(round(nav.vel_xy_mps[0] * 100.0))))
-    return mavlink.MAVLink_global_position_int_message(
-        time_boot_ms(time_s), int(round(nav.lat_deg * 1e7)), int(round(nav.lon_deg * 1e7)), 0, 0, vx, vy, 0,
-        _cdeg(nav.heading_rad))
-
-
 def attitude(nav: NavState, *, time_s: float) -> mavlink.MAVLink_message:
     yaw = math.atan2(math.sin(nav.heading_rad), math.cos(nav.heading_rad))
     return mavlink.MAVLink_attitude_message(time_boot_ms(time_s), 0.0, 0.0, yaw, 0.0, 0.0, nav.yaw_rate_radps)
@@ -131,7 +116,7 @@ def statustext_chunks(severity: int, text: str, *, chunk_id: int) -> list[mavlin
     return [mavlink.MAVLink_statustext_message(severity, c, chunk_id, i) for i, c in enumerate(chunks)]
 
 
-#: NAMED_VALUE_FLOAT name of a follower's slot error (read by autopilot.gcs and the MQTT bridge)
+#: NAMED_VALUE_FLOAT name of a follower's slot error (read by autopilot.ground.station and the MQTT bridge)
 SLOT_ERROR_NAME = "SLOT_ERR"
 
 

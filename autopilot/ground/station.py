@@ -1,10 +1,10 @@
-"""The ground station: an asyncio MAVLink client of the fleet over :class:`autopilot.link.MavEndpoint`.
+"""The ground station: an asyncio MAVLink client of the fleet over :class:`autopilot.mavlink.link.MavEndpoint`.
 
 It discovers vessels by their HEARTBEAT (component 1, an autopilot), keeps each one's latest
 telemetry (:class:`VesselTelemetry`), records each one's traffic to ``vessel-<sysid>.tlog``, and
 speaks the client side of the MAVLink services (REFERENCE.md, "Mission protocol", "Commands"):
 
-- mission upload (:func:`autopilot.mission_client.upload_items`, which the leader uses for its
+- mission upload (:func:`autopilot.mavlink.mission_client.upload_items`, which the leader uses for its
   route too): ``MISSION_COUNT`` -> answer every ``MISSION_REQUEST_INT`` (or the deprecated
   ``MISSION_REQUEST``) for any ``seq``, in any order -> ``MISSION_ACK``; the last message is sent
   again after each silent timeout (the specification's 1500 ms), at most 5 times in a row, then
@@ -38,9 +38,11 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.link import Address, MavEndpoint, TlogWriter
-from autopilot.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
-from autopilot.missionfile import Mission, MissionItem, item_from_message
+from autopilot.mavlink.link import Address, MavEndpoint, TlogWriter
+from autopilot.mavlink.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
+from autopilot.ground.missionfile import Mission, MissionFileItem, from_wire, to_wire
+from autopilot.mavlink.mission_items import MissionItemInt
+from autopilot.mavlink.position import decode_global_position_int
 
 #: ArduPilot Rover's ``custom_mode`` numbers (REFERENCE.md, "ArduPilot Rover modes")
 ROVER_MODES: dict[int, str] = {
@@ -209,7 +211,7 @@ class GroundStation:
         go; ``tlog_dir`` gets ``vessel-<sysid>.tlog`` per vessel; ``on_event`` is called with
         every STATUSTEXT as it arrives. ``wake_interval_s`` > 0 reads the vessels' traffic in
         batches, at most one wake of this process per interval (wall s;
-        :meth:`autopilot.link.MavEndpoint.open`): for a fleet stepping many times faster than
+        :meth:`autopilot.mavlink.link.MavEndpoint.open`): for a fleet stepping many times faster than
         real time, whose telemetry would otherwise wake the ground station thousands of times a
         second. Raises OSError if the port cannot be bound."""
         gcs = cls(params=params, vessel_addrs=vessel_addrs or {}, tlog_dir=tlog_dir, on_event=on_event)
@@ -329,15 +331,16 @@ class GroundStation:
             v.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             self._seen.set()
         elif mtype == "GLOBAL_POSITION_INT":
-            v.time_s = msg.time_boot_ms * 1e-3
-            v.lat_deg, v.lon_deg = msg.lat * 1e-7, msg.lon * 1e-7
+            report = decode_global_position_int(msg)
+            v.time_s = report.time_s
+            v.lat_deg, v.lon_deg = report.lat_deg, report.lon_deg
             v.position_monotonic_s = time.monotonic()
-            vn_mps, ve_mps = msg.vx * 0.01, msg.vy * 0.01
-            v.speed_mps = math.hypot(vn_mps, ve_mps)
+            v.speed_mps = report.speed_mps
             if v.speed_mps > COURSE_MIN_SPEED_MPS:  # course over ground, as the slots are defined
+                ve_mps, vn_mps = report.vel_en_mps
                 v.course_rad = math.atan2(ve_mps, vn_mps) % (2.0 * math.pi)
-            elif msg.hdg != 65535:  # nearly stopped: the heading
-                v.course_rad = math.radians(msg.hdg * 0.01)
+            elif report.heading_rad is not None:  # nearly stopped: the heading
+                v.course_rad = report.heading_rad
         elif mtype == "MISSION_CURRENT":
             v.mission_seq, v.mission_total = msg.seq, msg.total
             v.mission_state = getattr(msg, "mission_state", None)
@@ -429,7 +432,7 @@ class GroundStation:
             tlog.flush()
 
     # -- mission protocol ---------------------------------------------------------------------
-    async def upload_mission(self, sysid: int, items: Sequence[MissionItem],
+    async def upload_mission(self, sysid: int, items: Sequence[MissionFileItem],
                              *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
         """Upload ``items`` (seq 0..n-1, item 0 home) to a vessel. Returns when it answers
         MAV_MISSION_ACCEPTED; raises :class:`Refused` (an error MISSION_ACK) or
@@ -438,7 +441,7 @@ class GroundStation:
         with self._subscribe(sysid, UPLOAD_REPLIES) as queue:
             try:
                 await upload_items(
-                    items, send=lambda msg: self.send(sysid, msg),
+                    [to_wire(it) for it in items], send=lambda msg: self.send(sysid, msg),
                     receive=lambda timeout_s: self._next_for_us(queue, timeout_s=timeout_s, mission_type=mission_type),
                     target_system=sysid, target_component=VESSEL_COMPID, timeout_s=p.mission_timeout_s,
                     retries=p.mission_retries, mission_type=mission_type)
@@ -464,7 +467,7 @@ class GroundStation:
                                        mission_type=mission_type, what="the mission count")
             if msg.get_type() == "MISSION_ACK":
                 raise Refused(sysid, "the mission download", _enum_name("MAV_MISSION_RESULT", msg.type))
-            items: list[MissionItem] = []
+            items: list[MissionFileItem] = []
             for seq in range(msg.count):
                 request = mavlink.MAVLink_mission_request_int_message(sysid, VESSEL_COMPID, seq, mission_type)
                 item_msg = await self._exchange(
@@ -472,7 +475,7 @@ class GroundStation:
                     timeout_s=p.mission_timeout_s, retries=p.mission_retries, mission_type=mission_type,
                     what=f"mission item {seq}")
                 try:
-                    items.append(item_from_message(item_msg))
+                    items.append(from_wire(MissionItemInt.from_message(item_msg)))
                 except ValueError as exc:
                     self.send(sysid, mavlink.MAVLink_mission_ack_message(
                         sysid, VESSEL_COMPID, mavlink.MAV_MISSION_UNSUPPORTED, mission_type))
@@ -614,9 +617,9 @@ def slot_error_m(
 ) -> float:
     """Distance, metres, from a follower to its slot: the slot is ``slot_fwd_stbd_m``
     (forward, starboard) in the leader's frame, rotated with the leader's course over ground
-    (clockwise from north) by :func:`autopilot.formation.slot_offset_xy_m`, as the simulator's
+    (clockwise from north) by :func:`autopilot.formation.consensus.slot_offset_xy_m`, as the simulator's
     ``slot_error_m`` of trajectory.csv is."""
-    from autopilot.formation import slot_offset_xy_m
+    from autopilot.formation.consensus import slot_offset_xy_m
 
     offset = slot_offset_xy_m(slot_fwd_stbd_m, leader_course_rad)
     return math.dist(follower_xy_m, (leader_xy_m[0] + offset[0], leader_xy_m[1] + offset[1]))

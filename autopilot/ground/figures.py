@@ -21,8 +21,8 @@ from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from autopilot.chart import Chart
-from autopilot.planner import PlanFields, Route
+from autopilot.navigation.chart import Chart
+from autopilot.navigation.planner import PlanFields, Route
 
 #: land black, water white (the chart convention, as in the paper's figure 11)
 CHART_CMAP = ListedColormap(["white", "black"])
