@@ -1,7 +1,7 @@
 """The whole fleet's speed: ``fleetpilot run`` end to end, its real-time factor and where the time goes.
 
     python benchmarks/bench_fleet.py [SCENARIO] [--runs 3] [--speedup max] [--vessels K] [--time-limit-s S]
-                                     [--keep DIR]
+                                     [--keep DIR] [--baseline-tree DIR]
 
 Runs ``python -m autopilot run SCENARIO --no-plots`` (default ``missions/paper-obstacles.toml``,
 default ``--speedup max``) as a child process on a free port base, everything over loopback UDP
@@ -26,6 +26,12 @@ as a user runs it, and prints for each run, side by side:
 
 The load average before each run is printed: on a shared machine compare runs made at a low
 load, and look at the spread over ``--runs``.
+
+``--baseline-tree DIR`` compares two versions of the code side by side in one run: DIR is
+another checkout of the project (e.g. ``git worktree add /tmp/before <commit>``); each of the
+``--runs`` rounds runs the fleet once from DIR's code and once from this tree's, interleaved
+(so both see the same machine load), and the real-time factors are printed side by side with
+their ratio.
 """
 
 from __future__ import annotations
@@ -231,14 +237,16 @@ class RunResult:
     tlogs: dict[int, dict[str, int]] = field(default_factory=dict)
 
 
-def one_run(scenario: Path, *, speedup: str, out: Path) -> RunResult:
+def one_run(scenario: Path, *, speedup: str, out: Path, tree: Path = REPO) -> RunResult:
     load = os.getloadavg()
     base = free_port_base()
     argv = [sys.executable, "-m", "autopilot", "run", str(scenario), "--no-plots", "--speedup", speedup,
             "--port-base", str(base), "--out", str(out)]
     before = machine_counters()
     with open(out.parent / f"{out.name}.stdout", "w", encoding="utf-8") as stdout:
-        child = subprocess.Popen(argv, stdout=stdout, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=REPO)
+        # ``python -m autopilot`` imports the package from its working directory first: ``tree``'s code
+        child = subprocess.Popen(argv, stdout=stdout, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=tree,
+                                 env=dict(os.environ, PYTHONPATH=str(tree)))
         sampler = ProcessSampler(child.pid)
         sampler.start()
         try:
@@ -332,7 +340,15 @@ def main() -> int:
                         help="stop the mission after S s of simulation time (the run then exits 1: for CPU per "
                              "step, not for the real-time factor of the whole mission)")
     parser.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the runs' outputs in DIR")
+    parser.add_argument("--baseline-tree", type=Path, default=None, metavar="DIR",
+                        help="another checkout of the project: run its code and this tree's, interleaved, and "
+                             "print the real-time factors side by side")
     args = parser.parse_args()
+    baseline = args.baseline_tree.resolve() if args.baseline_tree else None
+    if baseline is not None and not (baseline / "autopilot" / "__init__.py").is_file():
+        print(f"bench_fleet: --baseline-tree {baseline}: not a checkout of the project (no autopilot/)", file=sys.stderr)
+        return 2
+    pairs: list[tuple[float | None, float | None]] = []
     scenario = args.scenario.resolve()
     results: list[RunResult] = []
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
@@ -346,12 +362,28 @@ def main() -> int:
                   + (f" (time limit {args.time_limit_s:g} s)" if args.time_limit_s else "")
                   + f"; {os.cpu_count()} cores", flush=True)
             for i in range(args.runs):
+                before = None
+                if baseline is not None:
+                    b = one_run(path, speedup=args.speedup, out=work / f"baseline-{i + 1}", tree=baseline)
+                    print("\n".join(report(b, f"run {i + 1}, baseline {baseline}")), flush=True)
+                    before = b.metrics.get("realtime_factor") if b.exit_status == 0 else None
                 r = one_run(path, speedup=args.speedup, out=work / f"run-{i + 1}")
                 results.append(r)
-                print("\n".join(report(r, f"run {i + 1}")), flush=True)
+                print("\n".join(report(r, f"run {i + 1}" + (f", this tree {REPO}" if baseline else ""))), flush=True)
+                pairs.append((before, r.metrics.get("realtime_factor") if r.exit_status == 0 else None))
         finally:
             if path != scenario:
                 path.unlink(missing_ok=True)
+    if baseline is not None:
+        print(f"{'round':>5} {'baseline x':>11} {'this tree x':>12} {'ratio':>7}")
+        for i, (b, a) in enumerate(pairs):
+            ratio = a / b if a and b else float("nan")
+            print(f"{i + 1:5d} {b or float('nan'):11.1f} {a or float('nan'):12.1f} {ratio:7.3f}")
+        done = [(b, a) for b, a in pairs if a and b]
+        if done:
+            print(f"median real-time factor: baseline {statistics.median(b for b, _ in done):.1f}, this tree "
+                  f"{statistics.median(a for _, a in done):.1f}, ratio of medians "
+                  f"{statistics.median(a for _, a in done) / statistics.median(b for b, _ in done):.3f}")
     rtfs = [r.metrics["realtime_factor"] for r in results if r.metrics.get("realtime_factor")]
     if len(rtfs) > 1:
         print(f"real-time factor over {len(rtfs)} runs: min {min(rtfs):.1f}, median {statistics.median(rtfs):.1f}, "
