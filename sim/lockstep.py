@@ -55,19 +55,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
 from autopilot.mavlink.link import Address, MavEndpoint
+from autopilot.mavlink.modes import mode_name
 from autopilot.ports import FleetPorts
 from sim.world import EventLog, TrajectoryWriter, World
 
 #: The simulator's MAVLink identity: a system id no vessel uses, component 1.
 SIM_SYSID = 250
 SIM_COMPID = 1
-#: ArduPilot Rover's custom_mode numbers to names (pymavlink's table: 0 MANUAL, 4 HOLD, ...)
-ROVER_MODE_NAMES = mavutil.mode_mapping_rover
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -456,7 +454,7 @@ class LockstepSimulator:
                 self._rejoin(link, t_s)
         if mtype == "HEARTBEAT":
             if msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
-                link.mode = ROVER_MODE_NAMES.get(msg.custom_mode, f"MODE{msg.custom_mode}")
+                link.mode = mode_name(msg.custom_mode)
             if not link.heartbeat_seen:
                 link.heartbeat_seen = True
                 self._heard_new.set()

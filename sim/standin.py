@@ -28,9 +28,9 @@ from autopilot.geo import GeoOrigin, wrap_pi
 from autopilot.mavlink.hil import decode_hil_state, decode_obstacle_distance, encode_actuators
 from autopilot.state import NavState, SectorScan
 from autopilot.mavlink.link import Address, MavEndpoint
+from autopilot.mavlink.modes import Mode
 from autopilot.ports import FleetPorts
 
-ROVER_AUTO = 10
 HEARTBEAT_PERIOD_S = 1.0
 
 
@@ -86,14 +86,14 @@ class StandinAutopilot:
         sim_addr: Address,
         law: ControlLaw,
         geo: GeoOrigin | None = None,
-        custom_mode: int = ROVER_AUTO,
+        custom_mode: int = Mode.AUTO,
         reply_delay_s: float = 0.0,
     ) -> None:
         self.sysid = sysid
         self.sim_addr = sim_addr
         self.law = law
         self.geo = geo or GeoOrigin(lat_deg=0.0, lon_deg=0.0)
-        self.custom_mode = custom_mode
+        self.custom_mode = int(custom_mode)
         self.reply_delay_s = reply_delay_s
         self.frames_usec: list[int] = []
         self.scan: SectorScan | None = None

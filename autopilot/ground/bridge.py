@@ -66,11 +66,11 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.formation.consensus import formation_slots_fwd_stbd_m
 from autopilot.ground.station import (
-    SLOT_ERROR_VALUE_NAME, GcsError, GcsParams, GroundStation, Refused, StatusEvent, VesselTelemetry, mode_name,
-    slot_error_m,
+    SLOT_ERROR_VALUE_NAME, GcsError, GcsParams, GroundStation, Refused, StatusEvent, VesselTelemetry, slot_error_m,
 )
 from autopilot.geo import GeoOrigin
 from autopilot.mavlink.link import Address, parse_udp_url
+from autopilot.mavlink.modes import Mode, mode_name
 from autopilot.ports import FleetPorts
 from autopilot.ground.report import AVOID_ENTER, AVOID_LEAVE, VIRTUAL_OBSTACLE, parse_event_text
 from autopilot.scenario import Scenario
@@ -92,8 +92,6 @@ COMMANDS = ("hold", "start")
 _COMMAND_KEYS = frozenset({"id", "cmd", "sysid"})
 _FORMATION_KINDS = {AVOID_ENTER: "avoidance_entered", AVOID_LEAVE: "avoidance_left",
                     VIRTUAL_OBSTACLE: "virtual_obstacle"}
-#: Rover custom_mode numbers the shore commands use (shared/REFERENCE.md)
-_HOLD, _FOLLOW, _AUTO = 4, 6, 10
 
 
 # ------------------------------------------------------------------------------------------------
@@ -394,10 +392,10 @@ def command_plan(command: ShoreCommand, *, leader_sysid: int | None) -> tuple[tu
     param2 Rover's ``custom_mode``."""
     custom = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
     if command.cmd == "hold":
-        return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(_HOLD))),)
+        return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(Mode.HOLD))),)
     if leader_sysid is None or command.sysid == leader_sysid:
-        return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(_AUTO))), (mavlink.MAV_CMD_MISSION_START, ()))
-    return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(_FOLLOW))),)
+        return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(Mode.AUTO))), (mavlink.MAV_CMD_MISSION_START, ()))
+    return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(Mode.FOLLOW))),)
 
 
 def ack_payload(*, command_id: Any, ok: bool, result: str | None, error: str | None) -> dict[str, Any]:

@@ -16,7 +16,7 @@ speaks the client side of the MAVLink services (REFERENCE.md, "Mission protocol"
   other final result raises :class:`Refused`, MAV_RESULT_IN_PROGRESS extends the wait.
 
 Vessels speak as ArduPilot Rover boats (CONTRACT.md): modes are Rover's ``custom_mode`` numbers
-(:data:`ROVER_MODES`), mission item 0 is home and ``time_boot_ms`` of their telemetry is the
+(:mod:`autopilot.mavlink.modes`), mission item 0 is home and ``time_boot_ms`` of their telemetry is the
 simulation's time. Who to send to: the address given for the sysid (the launcher knows each
 vessel's port), else where that vessel's heartbeats come from (as QGroundControl does), else the
 endpoint's remote (``udpout:``).
@@ -42,14 +42,9 @@ from autopilot.mavlink.link import Address, MavEndpoint, TlogWriter
 from autopilot.mavlink.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
 from autopilot.ground.missionfile import Mission, MissionFileItem, from_wire, to_wire
 from autopilot.mavlink.mission_items import MissionItemInt
+from autopilot.mavlink.modes import Mode, mode_name, mode_number
 from autopilot.mavlink.position import decode_global_position_int
 
-#: ArduPilot Rover's ``custom_mode`` numbers (REFERENCE.md, "ArduPilot Rover modes")
-ROVER_MODES: dict[int, str] = {
-    0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE",
-    9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED",
-}
-MODE_NUMBERS: dict[str, int] = {name: number for number, name in ROVER_MODES.items()}
 VESSEL_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 STATUSTEXT_CHARS = 50
 #: messages after which a watcher looks again (they change a mode or a mission's progress)
@@ -60,13 +55,6 @@ COURSE_MIN_SPEED_MPS = 0.05
 SLOT_ERROR_VALUE_NAME = "SLOT_ERR"
 SEVERITY_NAMES = {v: k.removeprefix("MAV_SEVERITY_") for k, v in vars(mavlink).items()
                   if k.startswith("MAV_SEVERITY_") and isinstance(v, int)}
-
-
-def mode_name(custom_mode: int | None) -> str:
-    """Rover's name of a ``custom_mode`` ("MODE(n)" for a number Rover does not have)."""
-    if custom_mode is None:
-        return "-"
-    return ROVER_MODES.get(custom_mode, f"MODE({custom_mode})")
 
 
 class GcsError(Exception):
@@ -534,8 +522,9 @@ class GroundStation:
         await self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
 
     async def set_mode(self, sysid: int, mode: str | int) -> None:
-        """DO_SET_MODE with Rover's custom mode (a name of :data:`ROVER_MODES` or its number)."""
-        number = MODE_NUMBERS[mode] if isinstance(mode, str) else int(mode)
+        """DO_SET_MODE with Rover's custom mode: its number (e.g. a :class:`Mode`) or its name
+        (:data:`autopilot.mavlink.modes.ROVER_MODE_NAMES`; ValueError for one Rover does not have)."""
+        number = mode_number(mode) if isinstance(mode, str) else int(mode)
         await self.command(sysid, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
 
     async def start_mission(self, sysid: int) -> None:
@@ -563,21 +552,21 @@ async def start_fleet(gcs: GroundStation, *, leader: int, followers: Sequence[in
     ``start_mission`` does), every follower DO_SET_MODE FOLLOW."""
     async with asyncio.TaskGroup() as tg:
         for s in followers:
-            tg.create_task(gcs.set_mode(s, "FOLLOW"), name=f"follow-{s}")
-        await gcs.set_mode(leader, "AUTO")
+            tg.create_task(gcs.set_mode(s, Mode.FOLLOW), name=f"follow-{s}")
+        await gcs.set_mode(leader, Mode.AUTO)
         await gcs.start_mission(leader)
 
 
 async def hold_all(gcs: GroundStation, sysids: Sequence[int]) -> None:
     async with asyncio.TaskGroup() as tg:
         for s in sysids:
-            tg.create_task(gcs.set_mode(s, "HOLD"), name=f"hold-{s}")
+            tg.create_task(gcs.set_mode(s, Mode.HOLD), name=f"hold-{s}")
 
 
 def mission_complete(leader: VesselTelemetry | None, *, last_seq: int) -> bool:
     """The mission has ended: the leader reached its last item (MISSION_ITEM_REACHED, or
     MISSION_CURRENT's state MISSION_STATE_COMPLETE) and holds (Rover's HOLD)."""
-    if leader is None or leader.custom_mode != MODE_NUMBERS["HOLD"]:
+    if leader is None or leader.custom_mode != Mode.HOLD:
         return False
     return last_seq in leader.reached_seqs or leader.mission_state == mavlink.MISSION_STATE_COMPLETE
 
