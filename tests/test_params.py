@@ -9,7 +9,9 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from autopilot.vessel.params import PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
+from dataclasses import fields
+
+from autopilot.vessel.params import LAW_PARAMS, PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
 from autopilot.vessel.persist import StateDir, StateFileError, atomic_write_json
 from autopilot.scenario import ScenarioError, load_scenario
 from autopilot.units import KNOT_MPS
@@ -28,6 +30,19 @@ cruise_speed_kn = 12.0
 acceptance_radius_m = 30.0
 {params}
 """
+
+
+def test_every_law_bound_row_has_its_law_fields_default():
+    """A row bound to a formation law's field takes its default from the law's dataclass (one
+    place): every bound field's default is the row's, and the defaults build the laws as they are."""
+    bound = 0
+    for law, names in LAW_PARAMS:
+        defaults = {f.name: f.default for f in fields(law)}
+        for field_name, name in names.items():
+            assert PARAM_SPECS[name].default == pytest.approx(float(defaults[field_name]), rel=0, abs=0), name
+            bound += 1
+        assert law.from_params(Params.defaults()) == law()
+    assert bound >= 17  # FORM_K, FORM_SPD_MAX (twice), the twelve APF_* and three PEER_* rows
 
 
 def test_table_names_fit_param_set_and_defaults_are_valid():

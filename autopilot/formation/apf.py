@@ -56,8 +56,8 @@ from numpy.typing import ArrayLike
 from scipy import sparse, spatial
 from scipy.sparse import csgraph
 
+from autopilot.formation.consensus import FOLLOWER_MAX_SPEED_MPS
 from autopilot.navigation.chart import Chart
-from autopilot.units import KNOT_MPS
 
 
 # ------------------------------------------------------------------------------------------------
@@ -119,8 +119,8 @@ class ApfParams:
     turn_slowdown: float = 0.5
     #: leave avoidance after nothing has been within ``influence_m`` for this long, s
     exit_hold_s: float = 3.0
-    #: the command's speed limits in avoidance, m/s
-    max_speed_mps: float = 25.0 * KNOT_MPS
+    #: the command's speed limits in avoidance, m/s (the follower's, as the consensus law's)
+    max_speed_mps: float = FOLLOWER_MAX_SPEED_MPS
     min_speed_mps: float = 2.0
 
     def __post_init__(self) -> None:

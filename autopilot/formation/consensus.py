@@ -110,6 +110,11 @@ def graph_matrices(
 # ------------------------------------------------------------------------------------------------
 # Consensus formation control (paper sec. III.B.2, eq. 22-23)
 # ------------------------------------------------------------------------------------------------
+#: A follower's speed limit by default, m/s: the paper's followers may sprint to 25 kn (sec. V.A.3);
+#: the consensus law's and the avoidance's limit alike (both are FORM_SPD_MAX).
+FOLLOWER_MAX_SPEED_MPS = 25.0 * KNOT_MPS
+
+
 @dataclass(frozen=True, kw_only=True)
 class FormationGains:
     """Gains and limits of the consensus law.
@@ -126,7 +131,7 @@ class FormationGains:
     #: k of the law, 1/s: the relative-position error decays at this rate per unit in-degree
     consensus_gain_per_s: float = 0.008
     #: a follower's speed limit (the paper's "maximum speed limit" of sec. V.A.3), m/s
-    max_speed_mps: float = 25.0 * KNOT_MPS
+    max_speed_mps: float = FOLLOWER_MAX_SPEED_MPS
     #: below this commanded speed ``velocity_to_setpoints`` keeps the fallback course, m/s
     still_below_mps: float = 0.05
 

@@ -18,7 +18,9 @@ Where values come from, later wins (see :func:`params_for_vessel`):
 The formation, avoidance and peer parameters (``FORM_*``, ``APF_*``, ``PEER_*``) are what a
 ground station tunes of the formation laws (issue 5): each law's frozen dataclass is built from
 the values in force (``FormationGains.from_params``, ``ApfParams.from_params``,
-``PeerRepulsionParams.from_params``), and their defaults are the laws' tested defaults. Every
+``PeerRepulsionParams.from_params``). Each law's dataclass owns the defaults of its fields (as
+ArduPilot's ``var_info`` belongs to the class it configures): a row bound to a law field
+(:data:`LAW_PARAMS`) takes its default from that field, so it is written in one place. Every
 combination is checked by building those dataclasses: a value they refuse is refused here,
 with the parameter named.
 """
@@ -27,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from types import MappingProxyType
 
 from autopilot.formation.apf import APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, PeerRepulsionParams
@@ -76,6 +78,33 @@ class ParamSpec:
         return value
 
 
+#: The formation laws configured by parameters: each law's frozen dataclass and its map of
+#: field -> parameter name (the law's ``from_params`` builds it from the values in force).
+LAW_PARAMS: tuple[tuple[type, Mapping[str, str]], ...] = (
+    (FormationGains, FORMATION_PARAM_NAMES),
+    (ApfParams, APF_PARAM_NAMES),
+    (PeerRepulsionParams, PEER_PARAM_NAMES),
+)
+
+
+def _law_defaults() -> Mapping[str, float]:
+    """Parameter name -> the default of the law field it is built into (a parameter that feeds
+    two laws, FORM_SPD_MAX, needs both fields' defaults equal)."""
+    out: dict[str, float] = {}
+    for law, names in LAW_PARAMS:
+        defaults = {f.name: f.default for f in fields(law)}
+        for field_name, param in names.items():
+            if defaults[field_name] is MISSING:
+                raise TypeError(f"{law.__name__}.{field_name} has no default for {param}")
+            value = float(defaults[field_name])
+            if out.setdefault(param, value) != value:
+                raise ValueError(f"{param}: the laws' defaults differ ({out[param]!r} and "
+                                 f"{law.__name__}.{field_name} = {value!r})")
+    return MappingProxyType(out)
+
+
+_LAW_DEFAULT = _law_defaults()
+
 #: The vessel's top speed through the water at full throttle, m/s (25 kn, the simulator's
 #: small fast vessel of issue 3).
 DEFAULT_SPEED_MAX_MPS = 25.0 * KNOT_MPS
@@ -111,11 +140,11 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
               description="speed PI: throttle per metre of integrated speed error"),
     ParamSpec(name="SPD_IMAX", unit="1", min_value=0.0, max_value=1.0, default=0.3,
               description="speed PI: limit of the integral term, throttle units"),
-    # -- formation (issue 5; autopilot.formation.consensus.FormationGains.from_params) --------------
-    ParamSpec(name="FORM_K", unit="1/s", min_value=1e-4, max_value=1.0, default=0.008,
+    # -- formation (issue 5): FormationGains's fields and defaults ----------------------------
+    ParamSpec(name="FORM_K", unit="1/s", min_value=1e-4, max_value=1.0, default=_LAW_DEFAULT["FORM_K"],
               description="consensus gain k of the formation law (paper eq. 23): the slot error "
                           "decays at k per unit in-degree, 1/s"),
-    ParamSpec(name="FORM_SPD_MAX", unit="m/s", min_value=0.5, max_value=30.0, default=DEFAULT_SPEED_MAX_MPS,
+    ParamSpec(name="FORM_SPD_MAX", unit="m/s", min_value=0.5, max_value=30.0, default=_LAW_DEFAULT["FORM_SPD_MAX"],
               description="bound on a follower's commanded speed in FOLLOW and avoidance, m/s"),
     ParamSpec(name="FORM_TURN_TAU", unit="s", min_value=0.1, max_value=60.0, default=2.0,
               description="time constant of the low-pass filter on the leader's estimated rate of "
@@ -125,39 +154,39 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
                           "its worst follower's slot error beyond the tolerance; 0 = off"),
     ParamSpec(name="FORM_PACE_MIN", unit="1", min_value=0.1, max_value=1.0, default=0.5,
               description="the leader's pace never drops below this fraction of CRUISE_SPEED"),
-    # -- improved APF (issue 5; autopilot.formation.apf.ApfParams.from_params) -----------------
-    ParamSpec(name="APF_K_ATT", unit="1/s", min_value=1e-4, max_value=10.0, default=0.02,
+    # -- improved APF (issue 5): ApfParams's fields and defaults ------------------------------
+    ParamSpec(name="APF_K_ATT", unit="1/s", min_value=1e-4, max_value=10.0, default=_LAW_DEFAULT["APF_K_ATT"],
               description="APF attraction gain k toward the slot (paper eq. 24-25): m/s per m, 1/s"),
-    ParamSpec(name="APF_BETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=4.0e6,
+    ParamSpec(name="APF_BETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=_LAW_DEFAULT["APF_BETA"],
               description="APF repulsion gain beta (paper eq. 26-27), m^4/s"),
-    ParamSpec(name="APF_RHO0", unit="m", min_value=10.0, max_value=5000.0, default=200.0,
+    ParamSpec(name="APF_RHO0", unit="m", min_value=10.0, max_value=5000.0, default=_LAW_DEFAULT["APF_RHO0"],
               description="APF influence distance rho0 from an obstacle's edge (the sensing range), m"),
-    ParamSpec(name="APF_MARGIN", unit="m", min_value=0.0, max_value=1000.0, default=10.0,
+    ParamSpec(name="APF_MARGIN", unit="m", min_value=0.0, max_value=1000.0, default=_LAW_DEFAULT["APF_MARGIN"],
               description="APF repulsion pole this far outside an obstacle's edge, m"),
-    ParamSpec(name="APF_VBETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=5.0e5,
+    ParamSpec(name="APF_VBETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=_LAW_DEFAULT["APF_VBETA"],
               description="virtual obstacle repulsion gain beta' (paper eq. 29-31), m^4/s"),
-    ParamSpec(name="APF_VRHO0", unit="m", min_value=1.0, max_value=5000.0, default=120.0,
+    ParamSpec(name="APF_VRHO0", unit="m", min_value=1.0, max_value=5000.0, default=_LAW_DEFAULT["APF_VRHO0"],
               description="virtual obstacle influence distance rho0', m"),
-    ParamSpec(name="APF_VOFFSET", unit="m", min_value=1.0, max_value=1000.0, default=40.0,
+    ParamSpec(name="APF_VOFFSET", unit="m", min_value=1.0, max_value=1000.0, default=_LAW_DEFAULT["APF_VOFFSET"],
               description="a virtual obstacle is set this far abeam of the vessel, m"),
-    ParamSpec(name="APF_VMAX", unit="count", min_value=0, max_value=50, default=6, integer=True,
+    ParamSpec(name="APF_VMAX", unit="count", min_value=0, max_value=50, default=_LAW_DEFAULT["APF_VMAX"], integer=True,
               description="most virtual obstacles per avoidance episode (0: the plain APF)"),
-    ParamSpec(name="APF_STALL_S", unit="s", min_value=1.0, max_value=600.0, default=30.0,
+    ParamSpec(name="APF_STALL_S", unit="s", min_value=1.0, max_value=600.0, default=_LAW_DEFAULT["APF_STALL_S"],
               description="no APF_STALL_M of progress for this long is a local minimum; also the "
                           "least time between two virtual obstacles, s"),
-    ParamSpec(name="APF_STALL_M", unit="m", min_value=1.0, max_value=1000.0, default=15.0,
+    ParamSpec(name="APF_STALL_M", unit="m", min_value=1.0, max_value=1000.0, default=_LAW_DEFAULT["APF_STALL_M"],
               description="progress that counts against a local minimum, m"),
-    ParamSpec(name="APF_EXIT_S", unit="s", min_value=0.1, max_value=600.0, default=3.0,
+    ParamSpec(name="APF_EXIT_S", unit="s", min_value=0.1, max_value=600.0, default=_LAW_DEFAULT["APF_EXIT_S"],
               description="leave avoidance after nothing has been in range for this long, s"),
-    ParamSpec(name="APF_SPD_MIN", unit="m/s", min_value=0.1, max_value=10.0, default=2.0,
+    ParamSpec(name="APF_SPD_MIN", unit="m/s", min_value=0.1, max_value=10.0, default=_LAW_DEFAULT["APF_SPD_MIN"],
               description="least commanded speed in avoidance (keeps steerage), m/s"),
-    # -- peers (issue 5; autopilot.formation.apf.PeerRepulsionParams.from_params) -------------
-    ParamSpec(name="PEER_SAFE_DIST", unit="m", min_value=0.0, max_value=2000.0, default=60.0,
+    # -- peers (issue 5): PeerRepulsionParams's fields and defaults (PEER_MASK_M: the lookout's)
+    ParamSpec(name="PEER_SAFE_DIST", unit="m", min_value=0.0, max_value=2000.0, default=_LAW_DEFAULT["PEER_SAFE_DIST"],
               description="safety distance between vessels (centre to centre): the peer repulsion's "
                           "pole, eq. 27 with rho = distance - this, m"),
-    ParamSpec(name="PEER_REP_DIST", unit="m", min_value=1.0, max_value=2000.0, default=150.0,
+    ParamSpec(name="PEER_REP_DIST", unit="m", min_value=1.0, max_value=2000.0, default=_LAW_DEFAULT["PEER_REP_DIST"],
               description="peers closer than this (centre to centre) repel each other, m"),
-    ParamSpec(name="PEER_BETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=1.25e6,
+    ParamSpec(name="PEER_BETA", unit="m^4/s", min_value=1.0, max_value=1e9, default=_LAW_DEFAULT["PEER_BETA"],
               description="peer repulsion gain (eq. 27 between vessels), m^4/s"),
     ParamSpec(name="PEER_MASK_M", unit="m", min_value=0.0, max_value=500.0, default=30.0,
               description="range-sensor returns this close to a fresh peer's predicted position "
@@ -194,11 +223,9 @@ def _check_combination(values: Mapping[str, float]) -> None:
                          f"{values['CRUISE_SPEED']:g} m/s: followers could never catch up")
     if values["APF_VRHO0"] > values["APF_RHO0"]:
         raise ParamError(f"APF_VRHO0: {values['APF_VRHO0']:g} m exceeds APF_RHO0 = {values['APF_RHO0']:g} m")
-    for build, names in ((FormationGains.from_params, FORMATION_PARAM_NAMES),
-                         (ApfParams.from_params, APF_PARAM_NAMES),
-                         (PeerRepulsionParams.from_params, PEER_PARAM_NAMES)):
+    for law, names in LAW_PARAMS:
         try:
-            build(values)
+            law.from_params(values)
         except ValueError as exc:
             raise ParamError(_named(str(exc), names)) from None
 
