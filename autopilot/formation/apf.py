@@ -4,7 +4,8 @@ Attraction toward the goal (eq. 24-25), repulsion from every obstacle within the
 distance (eq. 26-28) and, when the ship is caught in the local minimum of figure 8, a virtual
 obstacle set perpendicular to its course (eq. 29-31) that pushes it round. The avoidance
 episode is a small state machine held as immutable data (``AvoidanceState``), stepped by the
-pure function ``step_avoidance`` that also returns the events for STATUSTEXT and the log.
+pure function ``step_avoidance`` that also returns the events for STATUSTEXT and the log
+(:mod:`autopilot.formation.events`).
 
 Frames and units: local frame, x east, y north, metres; velocities (east, north) in m/s;
 bearings and courses clockwise from north.
@@ -57,6 +58,7 @@ from scipy import sparse, spatial
 from scipy.sparse import csgraph
 
 from autopilot.formation.consensus import FOLLOWER_MAX_SPEED_MPS
+from autopilot.formation.events import AvoidanceEntered, AvoidanceEvent, AvoidanceLeft, VirtualObstacleAdded
 from autopilot.navigation.chart import Chart
 
 
@@ -472,45 +474,6 @@ def place_virtual_obstacle(
 # ------------------------------------------------------------------------------------------------
 # The avoidance state machine (figure 10)
 # ------------------------------------------------------------------------------------------------
-@dataclass(frozen=True, kw_only=True)
-class AvoidanceEntered:
-    t_s: float
-    #: the nearest obstacle's clearance from its edge, m
-    clearance_m: float
-
-    @property
-    def text(self) -> str:
-        """For STATUSTEXT (at most 50 characters), in the agreed format that
-        ``autopilot.ground.report.parse_event_text`` reads: ``AVOID enter t=<s> ...``."""
-        return f"AVOID enter t={self.t_s:.1f} obstacle {self.clearance_m:.0f} m"
-
-
-@dataclass(frozen=True, kw_only=True)
-class AvoidanceLeft:
-    t_s: float
-    duration_s: float
-    virtual_obstacles: int
-
-    @property
-    def text(self) -> str:
-        """``AVOID leave t=<s> ...`` (the agreed format)."""
-        return f"AVOID leave t={self.t_s:.1f} after {self.duration_s:.0f} s"
-
-
-@dataclass(frozen=True, kw_only=True)
-class VirtualObstacleAdded:
-    t_s: float
-    xy_m: tuple[float, float]
-    side: str  # "port" or "starboard" of the ship
-    reason: str  # "balance" (|F| ~ 0) or "no progress"
-
-    @property
-    def text(self) -> str:
-        """``VOBST x=<x_m> y=<y_m> t=<s> <side>`` (the agreed format; local metres)."""
-        return f"VOBST x={self.xy_m[0]:.1f} y={self.xy_m[1]:.1f} t={self.t_s:.1f} {self.side}"
-
-
-AvoidanceEvent = AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded
 
 
 @dataclass(frozen=True, kw_only=True)

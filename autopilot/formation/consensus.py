@@ -15,7 +15,6 @@ out); nothing here keeps state between calls.
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import ArrayLike
 
+from autopilot.formation.events import FormationChoice, FormationSource
 from autopilot.geo import course_of, wrap_pi
 from autopilot.scenario import FormationConfig
 from autopilot.units import KNOT_MPS
@@ -276,28 +276,6 @@ def velocity_to_setpoints(
     return course_of(v[0], v[1]), speed
 
 
-class FormationSource(enum.Enum):
-    """Which law a follower keeps its slot with, and why (for STATUSTEXT and the log)."""
-
-    #: at least one vessel it listens to is fresh: the consensus law over the fresh ones
-    CONSENSUS = "consensus"
-    #: none of its neighbours is fresh, but the leader itself is heard: track the slot from it
-    LEADER_ONLY = "leader only"
-    #: nobody fresh; the leader's last known state propagated along its route
-    ROUTE_DEAD_RECKONING = "route dead reckoning"
-    #: nothing to steer by (no neighbour, no leader state, no route): hold
-    NONE = "none"
-
-
-@dataclass(frozen=True, kw_only=True)
-class FormationChoice:
-    source: FormationSource
-    #: the fresh neighbours to run the consensus over (empty unless CONSENSUS), sorted
-    neighbours: tuple[int, ...]
-    #: one line for STATUSTEXT / the log
-    reason: str
-
-
 def choose_formation_source(
     *,
     listens_to: Iterable[int],
@@ -316,22 +294,14 @@ def choose_formation_source(
     fresh = set(fresh_sysids)
     neighbours = tuple(sorted(set(listens_to)))
     live = tuple(j for j in neighbours if j in fresh)
+    stale = tuple(j for j in neighbours if j not in fresh)
     if live:
-        stale = [j for j in neighbours if j not in fresh]
-        reason = f"consensus on {_ids(live)}" + (f", {_ids(stale)} stale" if stale else "")
-        return FormationChoice(source=FormationSource.CONSENSUS, neighbours=live, reason=reason)
+        return FormationChoice(source=FormationSource.CONSENSUS, neighbours=live, stale=stale)
     if leader_sysid in fresh:
-        return FormationChoice(source=FormationSource.LEADER_ONLY, neighbours=(),
-                               reason=f"neighbours {_ids(neighbours)} stale: slot from leader")
+        return FormationChoice(source=FormationSource.LEADER_ONLY, neighbours=(), stale=stale)
     if leader_last_known and route_known:
-        return FormationChoice(source=FormationSource.ROUTE_DEAD_RECKONING, neighbours=(),
-                               reason="all stale: slot from leader's route")
-    return FormationChoice(source=FormationSource.NONE, neighbours=(),
-                           reason="all stale, no leader route: holding")
-
-
-def _ids(sysids: Iterable[int]) -> str:
-    return ",".join(str(s) for s in sysids)
+        return FormationChoice(source=FormationSource.ROUTE_DEAD_RECKONING, neighbours=(), stale=stale)
+    return FormationChoice(source=FormationSource.NONE, neighbours=(), stale=stale)
 
 
 def propagate_along_route(

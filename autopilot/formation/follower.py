@@ -13,7 +13,7 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
    (:func:`autopilot.formation.consensus.propagate_along_route`), else straight on at its last velocity.
 2. **The law** (:func:`autopilot.formation.consensus.choose_formation_source`): consensus over the fresh
    vessels it ``listens_to``; the leader alone; the leader dead-reckoned along its route; or
-   nothing (hold). Every change is announced once (a :class:`FollowEvent`).
+   nothing (hold). Every change is announced once (its :class:`autopilot.formation.events.FormationChoice`).
 3. **The slot** eta_i (:func:`autopilot.formation.consensus.slot_offset_xy_m`) rotated with the leader's
    course, and its rate eta_i' (:func:`autopilot.formation.consensus.slot_velocity_xy_mps`).
 4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
@@ -39,14 +39,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.formation.apf import (
-    ApfParams, AvoidanceEntered, AvoidanceEvent, AvoidanceState, PeerRepulsionParams, peer_repulsion, step_avoidance,
-)
+from autopilot.formation.apf import ApfParams, AvoidanceState, PeerRepulsionParams, peer_repulsion, step_avoidance
 from autopilot.formation.consensus import (
-    FormationChoice, FormationGains, FormationSource, TurnRateEstimate, choose_formation_source,
+    FormationGains, TurnRateEstimate, choose_formation_source,
     consensus_velocity_mps, course_over_ground_rad, propagate_along_route, saturate_velocity_mps,
     slot_offset_xy_m, slot_tracking_velocity_mps, slot_velocity_xy_mps, velocity_to_setpoints,
 )
+from autopilot.formation.events import FormationChoice, FormationEvent, FormationSource
 from autopilot.geo import wrap_pi
 from autopilot.state import NavState
 from autopilot.formation.lookout import Obstacles
@@ -55,8 +54,6 @@ from autopilot.vessel.params import Params
 from autopilot.formation.peers import PeerState, PeerTable
 
 Point = tuple[float, float]
-#: MAV_SEVERITY_NOTICE / INFO / WARNING
-NOTICE, INFO, WARNING = 5, 6, 4
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -72,30 +69,18 @@ class LeaderEstimate:
     fresh: bool
 
 
-@dataclass(frozen=True, kw_only=True)
-class FollowEvent:
-    """A STATUSTEXT to send: its ``text`` (at most 50 characters) and MAV_SEVERITY."""
-
-    text: str
-    severity: int = INFO
-
-
 @dataclass(frozen=True, kw_only=True, eq=False)
 class FollowOutput:
     """What one step gives: the helm's ``setpoint`` (None: nothing to follow, keep station),
     the commanded velocity (m/s), the slot error (m; None without a leader estimate), which law
-    was used, whether it is avoiding, and the events of this step."""
+    was used, whether it is avoiding, and the events of this step (:mod:`autopilot.formation.events`)."""
 
     setpoint: Setpoint | None
     velocity_xy_mps: np.ndarray | None
     slot_error_m: float | None
     source: FormationSource
     avoiding: bool
-    events: tuple[FollowEvent, ...] = ()
-
-
-def _event_of(e: AvoidanceEvent) -> FollowEvent:
-    return FollowEvent(text=e.text, severity=NOTICE if isinstance(e, AvoidanceEntered) else INFO)
+    events: tuple[FormationEvent, ...] = ()
 
 
 @dataclass(kw_only=True)
@@ -178,8 +163,8 @@ class Follower:
                                          leader_last_known=self._last_leader is not None,
                                          route_known=len(self.leader_route_xy_m) >= 2)
         if leader is None and choice.source != FormationSource.NONE:
-            choice = FormationChoice(source=FormationSource.NONE, neighbours=(),
-                                     reason="leader never heard: holding")
+            choice = FormationChoice(source=FormationSource.NONE, neighbours=(), stale=choice.stale,
+                                     leader_heard=False)
         events = self._announce(choice)
         if leader is None or choice.source == FormationSource.NONE:
             return FollowOutput(setpoint=None, velocity_xy_mps=None, slot_error_m=None, source=choice.source,
@@ -213,7 +198,7 @@ class Follower:
             goal_velocity_xy_mps=leader.velocity_xy_mps + eta_rate)
         if command is not None:
             velocity = command.velocity_xy_mps
-        events += tuple(_event_of(e) for e in avoid_events)
+        events += avoid_events
 
         if fresh:
             velocity = velocity + peer_repulsion(own, [p.predicted_xy_m(now) for p in fresh.values()],
@@ -225,14 +210,12 @@ class Follower:
                             slot_error_m=float(np.hypot(*(own - goal))), source=choice.source,
                             avoiding=command is not None, events=events)
 
-    def _announce(self, choice: FormationChoice) -> tuple[FollowEvent, ...]:
+    def _announce(self, choice: FormationChoice) -> tuple[FormationEvent, ...]:
         """The law in use, once per change of its reason."""
         if choice.reason == self._announced:
             return ()
         self._announced = choice.reason
-        severity = INFO if choice.source == FormationSource.CONSENSUS else (
-            WARNING if choice.source == FormationSource.NONE else NOTICE)
-        return (FollowEvent(text=f"FOLLOW: {choice.reason}", severity=severity),)
+        return (choice,)
 
     def restart(self) -> None:
         """FOLLOW was (re)entered: the law is announced again; an avoidance episode goes on."""

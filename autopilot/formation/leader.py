@@ -8,7 +8,8 @@ what it asks (re-plan on :attr:`Leader.chart`, send the new route to the followe
 out (:mod:`autopilot.formation.lookout`), are grouped into objects (:func:`autopilot.formation.lookout.sensed_objects`:
 a disc behind the nearest return with half the returns' extent as radius). An object not
 already on the chart is marked as land, a disc of its radius plus ``RPL_MARGIN``
-(:meth:`autopilot.navigation.chart.Chart.with_land_discs`), never reaching the leader itself; if the rest
+(:meth:`autopilot.navigation.chart.Chart.with_land_discs`; each mark a
+:class:`autopilot.formation.events.MarkedObstacle` event), never reaching the leader itself; if the rest
 of the route (from the leader's position on) passes within ``RPL_DIST`` of its edge, the leader
 re-plans from where it is around everything marked so far (``RPL_DIST = 0``: never). The paper
 leaves the leader's own obstacles open (sec. V.B); the default ``RPL_DIST`` is the influence
@@ -32,6 +33,7 @@ import numpy as np
 
 from autopilot.navigation.chart import Chart
 from autopilot.formation.consensus import leader_pace_factor, slot_offset_xy_m
+from autopilot.formation.events import MarkedObstacle
 from autopilot.state import NavState
 from autopilot.formation.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, sensed_objects
 from autopilot.vessel.params import Params
@@ -40,25 +42,6 @@ from autopilot.formation.peers import PeerTable
 Point = tuple[float, float]
 #: While a re-plan is under way the leader keeps its route at this fraction of its speed.
 REPLAN_SPEED_FRACTION = 0.5
-
-
-@dataclass(frozen=True, kw_only=True)
-class MarkedObstacle:
-    """An obstacle put on the leader's chart: a disc of land (local metres), found at ``t_s``;
-    ``threat`` if it made the leader re-plan."""
-
-    centre_xy_m: Point
-    radius_m: float
-    t_s: float
-    threat: bool
-
-    @property
-    def text(self) -> str:
-        """The STATUSTEXT (agreed format, ``autopilot.ground.report.parse_event_text``): a re-plan
-        ``REPLAN x=<x_m> y=<y_m> r=<m> t=<s>``; an obstacle marked without one ``OBST ...``."""
-        word = "REPLAN" if self.threat else "OBST"
-        return (f"{word} x={self.centre_xy_m[0]:.1f} y={self.centre_xy_m[1]:.1f} r={self.radius_m:.0f} "
-                f"t={self.t_s:.1f}")
 
 
 def distance_to_polyline_m(point_xy_m: Point, polyline_xy_m: Sequence[Point]) -> float:

@@ -65,6 +65,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.formation.consensus import formation_slots_fwd_stbd_m
+from autopilot.formation.events import EventKind
 from autopilot.ground.station import (
     SLOT_ERROR_VALUE_NAME, GcsError, GcsParams, GroundStation, Refused, StatusEvent, VesselTelemetry, slot_error_m,
 )
@@ -72,7 +73,7 @@ from autopilot.geo import GeoOrigin
 from autopilot.mavlink.link import Address, parse_udp_url
 from autopilot.mavlink.modes import Mode, mode_name
 from autopilot.ports import FleetPorts
-from autopilot.ground.report import AVOID_ENTER, AVOID_LEAVE, VIRTUAL_OBSTACLE, parse_event_text
+from autopilot.ground.report import parse_event_text
 from autopilot.scenario import Scenario
 
 if TYPE_CHECKING:
@@ -90,8 +91,8 @@ EVENT_KINDS = ("mission_accepted", "waypoint_reached", "avoidance_entered", "avo
                "virtual_obstacle", "failsafe", "collision", "statustext", "bridge_dropped")
 COMMANDS = ("hold", "start")
 _COMMAND_KEYS = frozenset({"id", "cmd", "sysid"})
-_FORMATION_KINDS = {AVOID_ENTER: "avoidance_entered", AVOID_LEAVE: "avoidance_left",
-                    VIRTUAL_OBSTACLE: "virtual_obstacle"}
+#: The formation events published under their own kind (its value); the rest are "statustext".
+_FORMATION_KINDS = frozenset({EventKind.AVOIDANCE_ENTERED, EventKind.AVOIDANCE_LEFT, EventKind.VIRTUAL_OBSTACLE})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -294,15 +295,14 @@ def event_payload(*, t_s: float | None, sysid: int | None, kind: str, text: str,
 def statustext_event(text: str) -> tuple[str, dict[str, Any]]:
     """The event kind of a vessel's STATUSTEXT, and extra fields: formation events through
     :func:`autopilot.ground.report.parse_event_text` (``AVOID enter``/``AVOID leave``/``VOBST x= y=``
-    and the human texts of autopilot/avoidance.py; a virtual obstacle adds ``xy_m``), ``Mission
-    accepted...`` (autopilot/mission.py), any text containing "failsafe" (any case), else
-    ``statustext``."""
+    and the older human texts; a virtual obstacle adds ``xy_m``), ``Mission accepted...`` (the
+    vessel's mission server), any text containing "failsafe" (any case), else ``statustext``."""
     formation = parse_event_text(text)
     if formation is not None and formation.kind in _FORMATION_KINDS:
         extra: dict[str, Any] = {}
         if formation.xy_m is not None:
             extra["xy_m"] = list(formation.xy_m)
-        return _FORMATION_KINDS[formation.kind], extra
+        return formation.kind.value, extra
     lowered = text.strip().lower()
     if lowered.startswith("mission accepted"):
         return "mission_accepted", {}

@@ -1,8 +1,9 @@
-"""A run's outputs (shared/CONTRACT.md, "What `run` writes"): ``metrics.json`` and the two
+"""A run's outputs (what ``fleetpilot run`` writes, README "Running a fleet"): ``metrics.json`` and the two
 pictures, from what the simulator wrote (``trajectory.csv``, ``sim-events.jsonl``,
 ``sim-summary.json``) and the events the ground station saw (``gcs-events.jsonl``).
 
-**Formation events are STATUSTEXTs of the followers** (issue 5), parsed by one function,
+**Formation events are STATUSTEXTs of the vessels** (issue 5), written by one formatter
+(:func:`autopilot.formation.events.statustext`) and parsed back by one function,
 :func:`parse_event_text`. The texts (local frame of the scenario: x east, y north, metres):
 
     AVOID enter [anything]              the follower begins an avoidance episode
@@ -13,14 +14,14 @@ pictures, from what the simulator wrote (``trajectory.csv``, ``sim-events.jsonl`
 
 Each may carry ``t=<seconds>`` (the vessel's simulation time of the event) among its words;
 without it the event's time is the vessel's latest ``time_boot_ms`` when the STATUSTEXT arrived.
-The vessels write exactly these (``autopilot/avoidance.py``'s events, ``autopilot/leader.py``'s
-marks: ``AVOID enter t=<s> obstacle <m> m``, ``AVOID leave t=<s> after <s> s``,
+The vessels write exactly these (:mod:`autopilot.formation.events`:
+``AVOID enter t=<s> obstacle <m> m``, ``AVOID leave t=<s> after <s> s``,
 ``VOBST x=<m> y=<m> t=<s> <side>``, ``REPLAN x=<m> y=<m> r=<m> t=<s>``). Older texts
 ("avoidance entered: ...", "avoidance left ...", "virtual obstacle <side> (<x>,<y>)") are still
-read, for logs of earlier runs. Re-plans are not in ``metrics.json`` (the contract has no key
-for them); :func:`replans` lists them.
+read, for logs of earlier runs. Re-plans are not in ``metrics.json`` (its keys, README
+"Running a fleet", have none for them); :func:`replans` lists them.
 
-**formation_converged_s** (CONTRACT.md): the first time after which every follower stays within
+**formation_converged_s**: the first time after which every follower stays within
 ``formation.tolerance_m`` of its slot until the end, not counting the samples inside that
 follower's own avoidance episodes; ``null`` if the last sample of some follower is out of
 tolerance outside an episode. With no follower, the first sample's time.
@@ -41,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from autopilot.formation.events import EventKind
 from autopilot.scenario import Scenario
 
 TRAJECTORY_FILE = "trajectory.csv"
@@ -51,10 +53,11 @@ METRICS_FILE = "metrics.json"
 TRAJECTORY_PICTURE = "trajectory.png"
 FORMATION_ERROR_PICTURE = "formation-error.png"
 
-AVOID_ENTER = "avoid_enter"
-AVOID_LEAVE = "avoid_leave"
-VIRTUAL_OBSTACLE = "virtual_obstacle"
-REPLAN = "replan"
+#: The kinds :func:`parse_event_text` reads, by the formation's own event kinds.
+AVOID_ENTER = EventKind.AVOIDANCE_ENTERED
+AVOID_LEAVE = EventKind.AVOIDANCE_LEFT
+VIRTUAL_OBSTACLE = EventKind.VIRTUAL_OBSTACLE
+REPLAN = EventKind.REPLAN
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _T_WORD = re.compile(rf"(?:^|\s)t=({_NUMBER})(?:\s|$)")
@@ -72,7 +75,7 @@ class FormationEvent:
     :data:`VIRTUAL_OBSTACLE` or :data:`REPLAN`; ``xy_m`` the virtual obstacle or the obstacle
     re-planned round (local metres); ``t_s`` the time the text carries, if any."""
 
-    kind: str
+    kind: EventKind
     xy_m: tuple[float, float] | None = None
     t_s: float | None = None
 

@@ -15,7 +15,9 @@ Per navigation state (:meth:`Pilot.step`):
    (:attr:`Pilot.planning_chart`); a threat to the route asks the helm to re-plan
    (:meth:`Helm.request_replan`), the old route kept at half speed meanwhile; otherwise its pace
    (:meth:`Leader.cruise_speed_mps`);
-4. the helm's rudder and throttle, its events and the formation's as STATUSTEXT events.
+4. the helm's rudder and throttle, its events and the formation's as STATUSTEXT events: the
+   formation's typed events (:mod:`autopilot.formation.events`) travel as :class:`FormationStatus`,
+   read like a :class:`HelmEvent` of kind "text", formatted only when the text is asked for.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from dataclasses import dataclass, field
 from autopilot.navigation.chart import Chart
 from autopilot.formation.follower import Follower
 from autopilot.formation.consensus import formation_slots_fwd_stbd_m
+from autopilot.formation.events import FormationEvent
 from autopilot.navigation.helm import Helm, HelmEvent, HelmOutput
 from autopilot.state import NavState, SectorScan
 from autopilot.formation.leader import REPLAN_SPEED_FRACTION, Leader
@@ -33,6 +36,25 @@ from autopilot.mavlink.modes import Mode
 from autopilot.vessel.params import Params
 from autopilot.formation.peers import PeerTable
 from autopilot.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class FormationStatus:
+    """A formation event on its way to a STATUSTEXT: ``kind`` "text", ``text`` (the agreed
+    format, :func:`autopilot.formation.events.statustext`) and ``severity`` (MAV_SEVERITY) as a
+    :class:`HelmEvent` of kind "text" has them; ``event`` the typed event itself."""
+
+    event: FormationEvent
+    kind: str = "text"
+    seq: int = 0
+
+    @property
+    def text(self) -> str:
+        return self.event.text
+
+    @property
+    def severity(self) -> int:
+        return self.event.severity
 
 
 @dataclass(kw_only=True)
@@ -84,7 +106,7 @@ class Pilot:
         params = self.helm.params
         mode = self.helm.mode
         fresh = self.peers.fresh(nav.time_s, params["PEER_TIMEOUT_S"])
-        events: list[HelmEvent] = []
+        events: list[HelmEvent | FormationStatus] = []
         follow = cruise = None
         following = self.follower is not None and mode == Mode.FOLLOW
         if following and not self._was_following:
@@ -98,12 +120,12 @@ class Pilot:
             if following:
                 out = self.follower.step(nav=nav, peers=self.peers, obstacles=obstacles)
                 follow, self.slot_error_m = out.setpoint, out.slot_error_m
-                events += [HelmEvent(kind="text", text=e.text, severity=e.severity) for e in out.events]
+                events += [FormationStatus(e) for e in out.events]
             else:
                 if not self.helm.planning:
                     marks = self.leader.look(nav=nav, obstacles=obstacles, route_xy_m=self.helm.route_xy_m,
                                              segment_index=self.helm.segment_index)
-                    events += [HelmEvent(kind="text", text=m.text, severity=5) for m in marks]
+                    events += [FormationStatus(m) for m in marks]
                     if any(m.threat for m in marks):
                         self.helm.request_replan(safety_distance_m=self.leader.replan_safety_distance_m(nav.xy_m))
                 cruise = self.leader.cruise_speed_mps(nav=nav, peers=self.peers)

@@ -1,0 +1,186 @@
+"""The formation's events, typed from the law that raises them to the STATUSTEXT that tells the
+ground: an enum of kinds, one frozen dataclass per event with SI fields and its MAVLink
+severity, and one formatter (:func:`statustext`) to the agreed texts, which the ground side
+parses back (:func:`autopilot.ground.report.parse_event_text`, the one parser).
+
+| kind | raised by | event | severity | STATUSTEXT |
+|---|---|---|---|---|
+| AVOIDANCE_ENTERED | the APF state machine | :class:`AvoidanceEntered` | NOTICE | ``AVOID enter t=<s> obstacle <m> m`` |
+| AVOIDANCE_LEFT | the APF state machine | :class:`AvoidanceLeft` | INFO | ``AVOID leave t=<s> after <s> s`` |
+| VIRTUAL_OBSTACLE | the APF state machine | :class:`VirtualObstacleAdded` | INFO | ``VOBST x=<m> y=<m> t=<s> <side>`` |
+| OBSTACLE_MARKED | the leader's chart | :class:`MarkedObstacle` | NOTICE | ``OBST x=<m> y=<m> r=<m> t=<s>`` |
+| REPLAN | the leader's chart | :class:`MarkedObstacle` (``threat``) | NOTICE | ``REPLAN x=<m> y=<m> r=<m> t=<s>`` |
+| FORMATION_LAW | a follower's fallbacks | :class:`FormationChoice` | INFO consensus, NOTICE a fallback, WARNING none | ``FOLLOW: <reason>`` |
+
+Every text fits a STATUSTEXT (at most 50 characters) for positions within +-100 km and times
+below 10^5 s. Positions are the local frame (x east, y north, metres), times the vessel's
+simulation seconds. The kinds' values are the names the MQTT bridge publishes them under.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import ClassVar
+
+from pymavlink.dialects.v20 import common as mavlink
+
+Point = tuple[float, float]
+
+
+class EventKind(enum.StrEnum):
+    """What happened in the formation."""
+
+    AVOIDANCE_ENTERED = "avoidance_entered"
+    AVOIDANCE_LEFT = "avoidance_left"
+    VIRTUAL_OBSTACLE = "virtual_obstacle"
+    #: the leader put an obstacle its sensor found on its chart ...
+    OBSTACLE_MARKED = "obstacle_marked"
+    #: ... and it threatens the route, so the leader re-plans round it
+    REPLAN = "replan"
+    #: a follower keeps its slot with another law (consensus, or one of its fallbacks)
+    FORMATION_LAW = "formation_law"
+
+
+class FormationSource(enum.Enum):
+    """Which law a follower keeps its slot with (:func:`autopilot.formation.consensus.choose_formation_source`)."""
+
+    #: at least one vessel it listens to is fresh: the consensus law over the fresh ones
+    CONSENSUS = "consensus"
+    #: none of its neighbours is fresh, but the leader itself is heard: track the slot from it
+    LEADER_ONLY = "leader only"
+    #: nobody fresh; the leader's last known state propagated along its route
+    ROUTE_DEAD_RECKONING = "route dead reckoning"
+    #: nothing to steer by (no neighbour, no leader state, no route): hold
+    NONE = "none"
+
+
+@dataclass(frozen=True, kw_only=True)
+class AvoidanceEntered:
+    """A follower begins an avoidance episode at ``t_s``; ``clearance_m`` the nearest obstacle's
+    clearance from its edge, m."""
+
+    kind: ClassVar[EventKind] = EventKind.AVOIDANCE_ENTERED
+    severity: ClassVar[int] = mavlink.MAV_SEVERITY_NOTICE
+    t_s: float
+    clearance_m: float
+
+    @property
+    def text(self) -> str:
+        return statustext(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AvoidanceLeft:
+    """The episode ends at ``t_s`` after ``duration_s``, having placed ``virtual_obstacles``."""
+
+    kind: ClassVar[EventKind] = EventKind.AVOIDANCE_LEFT
+    severity: ClassVar[int] = mavlink.MAV_SEVERITY_INFO
+    t_s: float
+    duration_s: float
+    virtual_obstacles: int
+
+    @property
+    def text(self) -> str:
+        return statustext(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class VirtualObstacleAdded:
+    """A virtual obstacle at ``xy_m`` (local m), to ``side`` ("port" or "starboard") of the
+    ship, because of ``reason`` ("balance": |F| ~ 0, or "no progress")."""
+
+    kind: ClassVar[EventKind] = EventKind.VIRTUAL_OBSTACLE
+    severity: ClassVar[int] = mavlink.MAV_SEVERITY_INFO
+    t_s: float
+    xy_m: Point
+    side: str
+    reason: str
+
+    @property
+    def text(self) -> str:
+        return statustext(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MarkedObstacle:
+    """An obstacle put on the leader's chart: a disc of land (centre in local metres, radius m),
+    found at ``t_s``; ``threat`` if it made the leader re-plan."""
+
+    severity: ClassVar[int] = mavlink.MAV_SEVERITY_NOTICE
+    centre_xy_m: Point
+    radius_m: float
+    t_s: float
+    threat: bool
+
+    @property
+    def kind(self) -> EventKind:
+        return EventKind.REPLAN if self.threat else EventKind.OBSTACLE_MARKED
+
+    @property
+    def text(self) -> str:
+        return statustext(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FormationChoice:
+    """The law a follower uses now, and why: ``neighbours`` the fresh vessels it runs the
+    consensus over (empty unless CONSENSUS, sorted), ``stale`` those it listens to that are
+    stale, ``leader_heard`` False while the leader has never been heard. Announced once per
+    change of :attr:`reason`."""
+
+    kind: ClassVar[EventKind] = EventKind.FORMATION_LAW
+    source: FormationSource
+    neighbours: tuple[int, ...]
+    stale: tuple[int, ...] = ()
+    leader_heard: bool = True
+
+    @property
+    def severity(self) -> int:
+        if self.source == FormationSource.CONSENSUS:
+            return mavlink.MAV_SEVERITY_INFO
+        return mavlink.MAV_SEVERITY_WARNING if self.source == FormationSource.NONE else mavlink.MAV_SEVERITY_NOTICE
+
+    @property
+    def reason(self) -> str:
+        """One line for the STATUSTEXT and the log (the text after ``FOLLOW: ``)."""
+        match self.source:
+            case FormationSource.CONSENSUS:
+                return f"consensus on {_ids(self.neighbours)}" + (f", {_ids(self.stale)} stale" if self.stale else "")
+            case FormationSource.LEADER_ONLY:
+                return f"neighbours {_ids(self.stale)} stale: slot from leader"
+            case FormationSource.ROUTE_DEAD_RECKONING:
+                return "all stale: slot from leader's route"
+        return "all stale, no leader route: holding" if self.leader_heard else "leader never heard: holding"
+
+    @property
+    def text(self) -> str:
+        return statustext(self)
+
+
+FormationEvent = AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded | MarkedObstacle | FormationChoice
+#: The events of the APF state machine (:func:`autopilot.formation.apf.step_avoidance`).
+AvoidanceEvent = AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded
+
+
+def statustext(event: FormationEvent) -> str:
+    """The agreed STATUSTEXT of a formation event (the table of the module's docstring), the
+    one place the texts are written; byte for byte what the ground side parses."""
+    match event:
+        case AvoidanceEntered(t_s=t_s, clearance_m=clearance_m):
+            return f"AVOID enter t={t_s:.1f} obstacle {clearance_m:.0f} m"
+        case AvoidanceLeft(t_s=t_s, duration_s=duration_s):
+            return f"AVOID leave t={t_s:.1f} after {duration_s:.0f} s"
+        case VirtualObstacleAdded(t_s=t_s, xy_m=(x_m, y_m), side=side):
+            return f"VOBST x={x_m:.1f} y={y_m:.1f} t={t_s:.1f} {side}"
+        case MarkedObstacle(centre_xy_m=(x_m, y_m), radius_m=radius_m, t_s=t_s, threat=threat):
+            word = "REPLAN" if threat else "OBST"
+            return f"{word} x={x_m:.1f} y={y_m:.1f} r={radius_m:.0f} t={t_s:.1f}"
+        case FormationChoice():
+            return f"FOLLOW: {event.reason}"
+    raise TypeError(f"not a formation event: {event!r}")
+
+
+def _ids(sysids: Iterable[int]) -> str:
+    return ",".join(str(s) for s in sysids)
