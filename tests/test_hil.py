@@ -62,9 +62,9 @@ def test_obstacle_distance_round_trip():
     np.r_[np.full(71, 250.0), -3.0],  # beyond the range, and a negative range
 ])
 def test_the_simulators_frames_are_the_messages_frames(scan):
-    """What the simulator sends (constructor arguments framed by autopilot.mavlink.link.frame_of) is
+    """What the simulator sends (constructor arguments framed by autopilot.mavlink.codec.frame_of) is
     byte for byte the pack of encode_obstacle_distance / encode_hil_state."""
-    from autopilot.mavlink.link import frame_of
+    from autopilot.mavlink.codec import frame_of
 
     mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
     mav.seq = 200

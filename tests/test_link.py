@@ -14,7 +14,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink.link import MavEndpoint, TlogWriter, decode_datagram, frame_of, parse_udp_url
+from autopilot.mavlink.codec import decode_datagram, frame_of
+from autopilot.mavlink.link import MavEndpoint, parse_udp_url
+from autopilot.mavlink.tlog import TlogWriter
 
 
 def _heartbeat(ep: MavEndpoint) -> mavlink.MAVLink_message:

@@ -38,12 +38,13 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink.link import Address, MavEndpoint, TlogWriter
+from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.mavlink.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
 from autopilot.ground.missionfile import Mission, MissionFileItem, from_wire, to_wire
 from autopilot.mavlink.mission_items import MissionItemInt
 from autopilot.mavlink.modes import Mode, mode_name, mode_number
 from autopilot.mavlink.position import decode_global_position_int
+from autopilot.mavlink.tlog import TlogWriter
 
 VESSEL_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 STATUSTEXT_CHARS = 50

@@ -7,12 +7,10 @@ A datagram that is not valid MAVLink is counted and dropped, never raised. UDP k
 boundaries, so the parser is reset after every datagram: a truncated frame cannot poison the
 next one.
 
-Decoding: a datagram holds whole frames, so it is cut into frames at their length fields and
-each unsigned frame of a known message is checked (CRC with the message's CRC_EXTRA) and
-unpacked with pymavlink's own message class and struct (:func:`decode_datagram`), the same
-message object pymavlink's ``decode`` builds, in about a third of the time of its byte-by-byte
-``parse_buffer``; anything else (a signed frame, an unknown message id, a bad length or CRC,
-bytes that are not MAVLink) goes to ``parse_buffer`` with robust parsing, as before.
+Decoding: a datagram of whole, unsigned frames of known messages is decoded at once
+(:func:`autopilot.mavlink.codec.decode_datagram`); anything else (a signed frame, an unknown
+message id, a bad length or CRC, bytes that are not MAVLink) goes to ``parse_buffer`` with
+robust parsing.
 
 Receiving: each wake of the event loop reads every datagram queued on the socket (up to
 :data:`MAX_DATAGRAMS_PER_WAKE`), in order, so a burst costs one loop iteration rather than one
@@ -25,39 +23,26 @@ telemetry message; a datagram after a quiet interval is still read at once. With
 :meth:`MavEndpoint.read_pending` when it wants the news (e.g. just before a control step).
 
 Sending encodes with the endpoint's own sysid/compid and sequence number (MAVLink 2, common
-dialect). An optional :class:`TlogWriter` records every message in and out in the ``.tlog``
-format that pymavlink's ``mavlogdump.py``, MAVExplorer and QGroundControl read: an 8-byte
-big-endian timestamp in microseconds since the Unix epoch, then the raw frame.
+dialect; :func:`autopilot.mavlink.codec.frame_of` for frames given by constructor arguments).
+An optional :class:`autopilot.mavlink.tlog.TlogWriter` records every message in and out.
 """
 
 from __future__ import annotations
 
 import asyncio
-import functools
 import math
 import socket
-import struct
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
-try:  # pymavlink's own choice of CRC (autopilot.mavlink.link needs no more than pymavlink does)
-    from fastcrc.crc16 import mcrf4xx as _crc16
-except ImportError:  # pragma: no cover - pymavlink falls back to its pure-Python CRC too
-    def _crc16(data: bytes, initial: int = 0xFFFF) -> int:
-        crc = mavlink.x25crc()
-        crc.crc = initial
-        crc.accumulate(data)
-        return crc.crc
+from autopilot.mavlink.codec import decode_datagram, frame_of
+from autopilot.mavlink.tlog import TlogWriter
 
 Address = tuple[str, int]
 MessageHandler = Callable[[mavlink.MAVLink_message, Address], None]
 
-_HEADER_LEN_V1 = 6
 #: The most datagrams one wake reads from the socket before the event loop runs other work.
 MAX_DATAGRAMS_PER_WAKE = 256
 #: The largest UDP datagram read (the largest a UDP/IPv4 socket can receive).
@@ -65,155 +50,6 @@ MAX_DATAGRAM_BYTES = 65_535
 #: Receive buffer asked for by an endpoint woken at intervals, which must hold an interval's
 #: traffic (the kernel caps it at net.core.rmem_max), bytes.
 PACED_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
-
-
-_MAGIC_V1 = mavlink.PROTOCOL_MARKER_V1
-_MAGIC_V2 = mavlink.PROTOCOL_MARKER_V2
-_HEADER_LEN_V2 = 10
-_CRC_LEN = 2
-
-
-@dataclass(frozen=True)
-class _DecodePlan:
-    """How to build one message type from its unpacked payload: the message class, its struct,
-    CRC_EXTRA, and per constructor argument the index of its first item in the unpacked tuple
-    and its item count (0: a scalar, 1: a char field, n > 1: an array), as pymavlink's
-    ``MAVLink.decode`` orders them."""
-
-    msgtype: type
-    unpacker: struct.Struct
-    crc_extra: bytes
-    fields: tuple[tuple[int, int], ...]
-
-
-@functools.cache
-def _decode_plan(msgid: int) -> _DecodePlan | None:
-    msgtype = mavlink.mavlink_map.get(msgid)
-    if msgtype is None:
-        return None
-    lengths = msgtype.lengths
-    fields = []
-    for i, order in enumerate(msgtype.orders):
-        tip = sum(lengths[:order])
-        if msgtype.fieldtypes[i] == "char":
-            fields.append((tip, 1))
-        else:
-            fields.append((tip, lengths[order] if lengths[order] > 1 else 0))
-    return _DecodePlan(msgtype=msgtype, unpacker=msgtype.unpacker, crc_extra=bytes((msgtype.crc_extra,)),
-                       fields=tuple(fields))
-
-
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
-
-
-def frame_of(mav: mavlink.MAVLink, msgtype: type, args: tuple | list) -> bytes:
-    """The unsigned MAVLink 2 frame of ``msgtype(*args)`` with ``mav``'s sequence number and
-    identity, byte for byte what ``msgtype(*args).pack(mav)`` gives (payload packed with the
-    class's own struct in its wire order, trailing zeros trimmed, CRC with its CRC_EXTRA),
-    without building the message object; ``mav.seq`` is not advanced."""
-    wire: list = [None] * len(args)
-    for i, order in enumerate(msgtype.orders):
-        wire[order] = args[i]
-    flat: list = []
-    for value in wire:
-        if isinstance(value, list):
-            flat.extend(value)
-        else:
-            flat.append(value)
-    payload = msgtype.unpacker.pack(*flat)
-    payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 trims trailing zeros (keeps one byte)
-    msgid = msgtype.id
-    header = _HEADER_V2.pack(_MAGIC_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                             msgid & 0xFFFF, msgid >> 16)
-    body = header + payload
-    return body + _CRC.pack(_crc16(body[1:] + bytes((msgtype.crc_extra,))))
-
-
-def decode_datagram(data: bytes) -> list[mavlink.MAVLink_message] | None:
-    """The messages of a datagram of whole, unsigned MAVLink 1/2 frames of known messages with
-    good CRCs, as pymavlink's ``MAVLink.decode`` builds them (same class, fields, header,
-    ``get_msgbuf()``, ``get_crc()``); None if anything in it is not that (the caller then
-    parses it the slow, robust way)."""
-    out = []
-    i, n = 0, len(data)
-    while i < n:
-        magic = data[i]
-        if magic == _MAGIC_V2:
-            if i + _HEADER_LEN_V2 + _CRC_LEN > n or data[i + 2]:  # too short, or signed/unknown flags
-                return None
-            mlen = data[i + 1]
-            header_len = _HEADER_LEN_V2
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-            seq, src, comp = data[i + 4], data[i + 5], data[i + 6]
-        elif magic == _MAGIC_V1:
-            if i + _HEADER_LEN_V1 + _CRC_LEN > n:
-                return None
-            mlen = data[i + 1]
-            header_len = _HEADER_LEN_V1
-            seq, src, comp, msgid = data[i + 2], data[i + 3], data[i + 4], data[i + 5]
-        else:
-            return None
-        end = i + header_len + mlen + _CRC_LEN
-        plan = _decode_plan(msgid)
-        if end > n or plan is None:
-            return None
-        frame = data[i:end]
-        crc = frame[-2] | frame[-1] << 8
-        if _crc16(frame[1:-2] + plan.crc_extra) != crc:
-            return None
-        payload = frame[header_len:-2]
-        size = plan.unpacker.size
-        if mlen < size:
-            payload += bytes(size - mlen)  # MAVLink 2 trims trailing zeros
-        elif mlen > size:
-            payload = payload[:size]  # fields of a newer dialect: not ours
-        t = plan.unpacker.unpack(payload)
-        args = [t[tip] if count == 0 else (t[tip].rstrip(b"\x00") if count == 1 else list(t[tip:tip + count]))
-                for tip, count in plan.fields]
-        try:
-            msg = plan.msgtype(*args)
-        except Exception:  # as pymavlink's decode: a payload its class refuses is bad data
-            return None
-        msg._msgbuf = bytearray(frame)
-        msg._payload = frame[6:-2]
-        msg._crc = crc
-        msg._header = mavlink.MAVLink_header(msgid, 0, frame[3] if magic == _MAGIC_V2 else 0, mlen, seq, src, comp)
-        out.append(msg)
-        i = end
-    return out
-
-
-_TLOG_STAMP = struct.Struct(">Q")
-
-
-def _unix_time_us() -> int:
-    """Microseconds since the Unix epoch (the tlog's timestamp)."""
-    return time.time_ns() // 1000
-
-
-class TlogWriter:
-    """Append MAVLink frames to a ``.tlog`` file (timestamp, then the frame)."""
-
-    def __init__(self, path: Path, *, clock_us: Callable[[], int] | None = None) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.path = path
-        self._file: BinaryIO | None = open(path, "ab")  # buffered: one system call per 8 KiB
-        self._clock_us = clock_us or _unix_time_us
-
-    def write(self, frame: bytes | bytearray) -> None:
-        if self._file is not None:
-            self._file.write(_TLOG_STAMP.pack(self._clock_us()))
-            self._file.write(frame)
-
-    def flush(self) -> None:
-        if self._file is not None:
-            self._file.flush()
-
-    def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
 
 
 @dataclass(kw_only=True)
@@ -426,7 +262,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
     def _reset_parser(self) -> None:
         self.mav.buf = bytearray()
         self.mav.buf_index = 0
-        self.mav.expected_length = _HEADER_LEN_V1 + 2
+        self.mav.expected_length = mavlink.HEADER_LEN_V1 + 2  # as pymavlink starts a parse
         self.mav.have_prefix_error = False
 
     # -- sending ------------------------------------------------------------------------------
