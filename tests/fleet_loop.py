@@ -23,7 +23,7 @@ from autopilot.formation.peers import PeerState
 from autopilot.vessel.pilot import Pilot
 from autopilot.ground.report import Track, avoidance_episodes, formation_converged_s, virtual_obstacles
 from autopilot.scenario import Scenario
-from autopilot.mavlink.telemetry import PEER_PERIOD_S
+from autopilot.vessel.streams import PEER_PERIOD_S
 from autopilot.vessel.process import plan_route
 from sim.world import World
 

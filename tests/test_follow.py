@@ -2,8 +2,8 @@
 built from, the follower's law and its fallbacks (announced once per change), the leader's
 turn-rate estimate, the lookout taking the peers out of the range sensor's returns, the leader's
 found obstacles, re-planning and pace, the route taken only from the leader, the agreed event
-texts, and closed loops of the pilots with the simulator's vessel model and sensor
-(tests/fleet_loop.py)."""
+texts, and closed loops: the vessels' real cores with the simulator's vessel model and sensor,
+in one process over MAVLink bytes (:mod:`sim.inprocess`)."""
 
 from __future__ import annotations
 
@@ -31,14 +31,14 @@ from autopilot.state import NavState, SectorScan
 from autopilot.formation.leader import Leader, MarkedObstacle, distance_to_polyline_m
 from autopilot.formation.lookout import Lookout
 from autopilot.mavlink.mission_items import home_item
-from autopilot.mavlink.mission_server import Client, Mission, MissionServer
+from autopilot.mavlink.mission_server import Client, Mission, MissionServer, Notice
 from autopilot.mavlink.modes import Mode
 from autopilot.vessel.params import PARAM_SPECS, ParamError, Params
 from autopilot.formation.peers import PeerState, PeerTable
 from autopilot.ground.report import AVOID_ENTER, AVOID_LEAVE, REPLAN, VIRTUAL_OBSTACLE, parse_event_text
 from autopilot.scenario import load_scenario
 from autopilot.units import KNOT_MPS
-from fleet_loop import fly, summary
+from sim.inprocess import fly
 
 GEO = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
 CHART = Chart(land=np.zeros((200, 200), dtype=bool), cell_m=25.0, origin_xy_m=(-2500.0, -2500.0), geo=GEO)
@@ -318,8 +318,7 @@ def test_a_replan_keeps_the_route_until_the_new_one_comes():
 # ------------------------------------------------------------------------------------------------
 def test_a_follower_takes_a_route_only_from_the_leader():
     sent, texts, commits = [], [], []
-    server = MissionServer(sysid=3, compid=1, chart=CHART, mission=Mission(), send=lambda m, a: sent.append(m),
-                           announce=lambda sev, text: texts.append(text), commit=commits.append,
+    server = MissionServer(sysid=3, compid=1, chart=CHART, mission=Mission(), commit=commits.append,
                            home=lambda: home_item(lat_deg=30.0, lon_deg=122.0), accept_from=frozenset({1}),
                            name="Leader route")
     leader, other = Client(addr=("127.0.0.1", 1), sysid=1, compid=1), Client(addr=("127.0.0.1", 2), sysid=2, compid=1)
@@ -329,13 +328,17 @@ def test_a_follower_takes_a_route_only_from_the_leader():
         return mavlink.MAVLink_mission_item_int_message(3, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, 16, 0, 1,
                                                         0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0.0)
 
-    server.handle(mavlink.MAVLink_mission_count_message(3, 1, 2, 0), other, 0.0)
+    def handle(msg, client):
+        for out in server.handle(msg, client, 0.0):
+            (texts.append(out.text) if isinstance(out, Notice) else sent.append(out.message))
+
+    handle(mavlink.MAVLink_mission_count_message(3, 1, 2, 0), other)
     assert sent[-1].get_type() == "MISSION_ACK" and sent[-1].type == mavlink.MAV_MISSION_DENIED
     assert texts[-1] == "Leader route refused from system 2: only 1"
-    server.handle(mavlink.MAVLink_mission_clear_all_message(3, 1, 0), other, 0.0)
+    handle(mavlink.MAVLink_mission_clear_all_message(3, 1, 0), other)
     assert sent[-1].type == mavlink.MAV_MISSION_DENIED
     for msg in (mavlink.MAVLink_mission_count_message(3, 1, 2, 0), item(0, (0.0, 0.0)), item(1, (900.0, 900.0))):
-        server.handle(msg, leader, 0.0)
+        handle(msg, leader)
     assert sent[-1].get_type() == "MISSION_ACK" and sent[-1].type == mavlink.MAV_MISSION_ACCEPTED
     assert commits[-1].waypoints_xy_m[0] == pytest.approx((900.0, 900.0), abs=0.05)
     assert texts[-1] == "Leader route accepted: 1 waypoints"
@@ -358,7 +361,7 @@ def test_formation_events_are_the_agreed_texts_and_fit_statustext():
 
 
 # ------------------------------------------------------------------------------------------------
-# closed loops: the pilots with the simulator's vessel model and range sensor
+# closed loops: the vessels' cores with the simulator's vessel model and range sensor (sim.inprocess)
 # ------------------------------------------------------------------------------------------------
 TRIO = """
 name = "trio"
@@ -395,7 +398,7 @@ time_limit_s = 900.0
 def test_followers_take_their_slots_in_closed_loop_with_the_vessel_model(write_scenario):
     scenario = load_scenario(write_scenario(TRIO.format(obstacles="", goal_y=3500.0, planner="direct")))
     run = fly(scenario)
-    print(summary(run))
+    print(run.summary())
     assert run.completed and not run.collisions
     assert run.converged_s is not None and run.converged_s < 7 * 60  # 2 listens to 1, 3 to 1 and 2
     assert max(run.final_errors_m().values()) < scenario.formation.tolerance_m
@@ -407,7 +410,7 @@ def test_the_leader_replans_around_an_obstacle_on_its_route(write_scenario):
     obstacle = "[[obstacles]]\nxy_m = [0.0, 1500.0]\ncollision_radius_m = 50.0"
     scenario = load_scenario(write_scenario(TRIO.format(obstacles=obstacle, goal_y=3000.0, planner="fms")))
     run = fly(scenario)
-    print(summary(run))
+    print(run.summary())
     assert run.completed and not run.collisions
     replans = run.texts(1, "REPLAN")
     assert len(replans) == 1 and replans[0][0] < (1500.0 - 50.0 - 150.0) / CRUISE_MPS  # seen well ahead

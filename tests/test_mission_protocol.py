@@ -1,5 +1,6 @@
-"""The mission protocol server as a state machine (no sockets): atomic upload, re-requests and
-retries with their timeouts, refusals, download, clear, legacy messages."""
+"""The mission protocol as state machines (no sockets): the server's atomic upload, re-requests
+and retries with their timeouts, refusals, download, clear, legacy messages; the client's
+upload machine (MissionUpload) and the async upload_items on top of it."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from autopilot.navigation.chart import Chart
 from autopilot.geo import GeoOrigin
 from autopilot.mavlink.mission_items import home_item
 from autopilot.mavlink.mission_server import (
-    ITEM_TIMEOUT_S, MAX_RETRIES, Client, Mission, MissionServer, build_mission,
+    ITEM_TIMEOUT_S, MAX_RETRIES, PROTOCOL_MESSAGES, Client, Mission, MissionServer, Notice, Reply, build_mission,
 )
 
 GEO = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
@@ -32,12 +33,16 @@ class Harness:
         self.texts: list[str] = []
         self.commits: list[Mission] = []
         self.fail_commit = fail_commit
-        self.server = MissionServer(sysid=1, compid=1, chart=_chart(), mission=Mission(), send=self._send,
-                                    announce=lambda sev, text: self.texts.append(text), commit=self._commit,
+        self.server = MissionServer(sysid=1, compid=1, chart=_chart(), mission=Mission(), commit=self._commit,
                                     home=lambda: home_item(lat_deg=30.0, lon_deg=122.0))
 
-    def _send(self, msg, addr):
-        self.sent.append((msg, addr))
+    def collect(self, output):
+        for out in output:
+            if isinstance(out, Notice):
+                self.texts.append(out.text)
+            else:
+                assert isinstance(out, Reply)
+                self.sent.append((out.message, out.client.addr))
 
     def _commit(self, mission):
         if self.fail_commit:
@@ -49,8 +54,12 @@ class Harness:
         return out
 
     def handle(self, msg, client=GCS, now_s=0.0):
-        assert self.server.handle(msg, client, now_s)
+        assert msg.get_type() in PROTOCOL_MESSAGES
+        self.collect(self.server.handle(msg, client, now_s))
         return self.take()
+
+    def tick(self, now_s):
+        self.collect(self.server.tick(now_s))
 
 
 def item(seq, xy, *, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command=mavlink.MAV_CMD_NAV_WAYPOINT):
@@ -108,13 +117,13 @@ def test_silence_is_retried_then_cancelled_leaving_the_old_mission():
     t, re_requests = 100.0, 0
     for _ in range(MAX_RETRIES):
         t += ITEM_TIMEOUT_S + 0.01
-        h.server.tick(t)
+        h.tick(t)
         msgs = h.take()
         assert [(m.get_type(), m.seq) for m in msgs] == [("MISSION_REQUEST_INT", 1)]
         re_requests += 1
-    h.server.tick(t + 0.5)  # not yet: the last retry's timeout has not run out
+    h.tick(t + 0.5)  # not yet: the last retry's timeout has not run out
     assert h.take() == []
-    h.server.tick(t + ITEM_TIMEOUT_S + 0.01)
+    h.tick(t + ITEM_TIMEOUT_S + 0.01)
     assert [(m.get_type(), m.type) for m in h.take()] == [("MISSION_ACK", mavlink.MAV_MISSION_OPERATION_CANCELLED)]
     assert h.server.mission is old and not h.server.uploading
     assert any("timed out" in t for t in h.texts)
@@ -198,11 +207,10 @@ def test_legacy_upload_gets_legacy_requests():
 def test_clear_and_messages_for_others():
     h = Harness()
     upload(h, ITEMS)
-    assert h.server.handle(mavlink.MAVLink_mission_count_message(7, 1, 2, 0), GCS, 0.0)
-    assert h.take() == []  # for system 7: not ours to answer
+    assert h.server.handle(mavlink.MAVLink_mission_count_message(7, 1, 2, 0), GCS, 0.0) == []  # not ours
     assert h.handle(mavlink.MAVLink_mission_clear_all_message(1, 1, 0))[0].type == mavlink.MAV_MISSION_ACCEPTED
-    assert h.server.mission.count == 0 and not h.server.handle(
-        mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), GCS, 0.0)
+    assert h.server.mission.count == 0 and h.server.handle(
+        mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), GCS, 0.0) == []
 
 
 @settings(max_examples=60, deadline=None)

@@ -1,7 +1,7 @@
 """The mission: its items (item 0 is home, as ArduPilot has it), their validation against the
 chart, and the vehicle side of the MAVLink mission protocol (upload, download, clear).
 
-Protocol (MAVLink developer guide, "Mission Protocol"; shared/REFERENCE.md):
+Protocol (MAVLink developer guide, "Mission Protocol"):
 
 - Upload: ``MISSION_COUNT`` -> we request each item with ``MISSION_REQUEST_INT(seq)`` (or the
   legacy ``MISSION_REQUEST`` once the client has sent legacy ``MISSION_ITEM``) -> the client's
@@ -32,6 +32,11 @@ Refusals, each with a STATUSTEXT saying why:
 
 Positions: ``x``/``y`` as degE7 integers (the _INT convention) inside; the legacy float
 messages are converted at this boundary. Waypoints become local metres with the chart's origin.
+
+The server does no I/O (the manner of h11): :meth:`MissionServer.handle` and
+:meth:`MissionServer.tick` return what to send, in order, as :class:`Reply` (a message to one
+address) and :class:`Notice` (a STATUSTEXT for every ground station); :meth:`MissionServer.next_timer`
+says when ``tick`` next has work.
 """
 
 from __future__ import annotations
@@ -53,6 +58,9 @@ MAX_ITEMS = 500
 ITEM_TIMEOUT_S = 1.5
 #: Re-sends before giving up (MAVLink: at most 5 retries).
 MAX_RETRIES = 5
+#: The messages of the mission protocol (what :meth:`MissionServer.handle` takes).
+PROTOCOL_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                               "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_ACK"})
 
 GLOBAL_FRAMES = frozenset({
     mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
@@ -159,26 +167,42 @@ class _Upload:
     retries: int = 0
 
 
-Send = Callable[[mavlink.MAVLink_message, Address], None]
-Announce = Callable[[int, str], None]
+@dataclass(frozen=True, slots=True)
+class Reply:
+    """A message for one client, at its address."""
+
+    message: mavlink.MAVLink_message
+    client: Client
+
+
+@dataclass(frozen=True, slots=True)
+class Notice:
+    """A STATUSTEXT of ``severity`` (MAV_SEVERITY) for every ground station."""
+
+    severity: int
+    text: str
+
+
+Output = list[Reply | Notice]
 Commit = Callable[[Mission], None]
 
 
 class MissionServer:
     """The vehicle side of the mission protocol for one vehicle.
 
-    ``send(msg, addr)`` sends a reply; ``announce(severity, text)`` a STATUSTEXT; ``commit(m)``
-    persists and puts a new mission in force (raising OSError if it cannot be persisted);
-    ``home()`` gives item 0 for downloads. ``now_s`` is a monotonic wall clock (the protocol's
-    timeouts are the ground station's, in real time)."""
+    ``commit(m)`` persists and puts a new mission in force (raising OSError if it cannot be
+    persisted); ``home()`` gives item 0 for downloads. ``now_s`` is a monotonic wall clock (the
+    protocol's timeouts are the ground station's, in real time). What to send comes back from
+    :meth:`handle` and :meth:`tick` (see the module's docstring)."""
 
-    def __init__(self, *, sysid: int, compid: int, chart: Chart, mission: Mission, send: Send,
-                 announce: Announce, commit: Commit, home: Callable[[], MissionItemInt],
-                 accept_from: frozenset[int] | None = None, name: str = "Mission") -> None:
+    def __init__(self, *, sysid: int, compid: int, chart: Chart, mission: Mission, commit: Commit,
+                 home: Callable[[], MissionItemInt], accept_from: frozenset[int] | None = None,
+                 name: str = "Mission") -> None:
         self.sysid, self.compid = sysid, compid
         self.chart = chart
         self.mission = mission
-        self._send, self._announce, self._commit, self._home = send, announce, commit, home
+        self._commit, self._home = commit, home
+        self._out: Output = []
         #: the system ids that may upload or clear (None: anyone); others get MAV_MISSION_DENIED
         self.accept_from = accept_from
         #: what is uploaded, in the STATUSTEXTs ("Mission", "Leader route")
@@ -191,8 +215,9 @@ class MissionServer:
         return self._upload is not None
 
     # -- dispatch ----------------------------------------------------------------------------
-    def handle(self, msg: mavlink.MAVLink_message, client: Client, now_s: float) -> bool:
-        """Handle a mission-protocol message addressed to us; False if it is not one."""
+    def handle(self, msg: mavlink.MAVLink_message, client: Client, now_s: float) -> Output:
+        """Handle a mission-protocol message (:data:`PROTOCOL_MESSAGES`; anything else, or one
+        addressed to another system, is ignored); what to send, in order."""
         mtype = msg.get_type()
         handler = {
             "MISSION_COUNT": self._on_count,
@@ -204,27 +229,41 @@ class MissionServer:
             "MISSION_CLEAR_ALL": self._on_clear,
             "MISSION_ACK": self._on_ack,
         }.get(mtype)
-        if handler is None:
-            return False
-        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, self.compid):
-            return True  # for another system: not ours to answer
+        if handler is None or msg.target_system not in (0, self.sysid) or msg.target_component not in (0, self.compid):
+            return []  # not the protocol's, or for another system: not ours to answer
         handler(msg, client, now_s)
-        return True
+        return self._take()
 
-    def tick(self, now_s: float) -> None:
+    def next_timer(self) -> float | None:
+        """When :meth:`tick` next has work (None: no upload in progress)."""
+        up = self._upload
+        return None if up is None else up.last_activity_s + ITEM_TIMEOUT_S
+
+    def tick(self, now_s: float) -> Output:
         """Timeouts: re-request the awaited item, or give up after MAX_RETRIES."""
         up = self._upload
-        if up is None or now_s - up.last_activity_s < ITEM_TIMEOUT_S:
-            return
+        if up is None or now_s < up.last_activity_s + ITEM_TIMEOUT_S:
+            return []
         if up.retries >= MAX_RETRIES:
             self._upload = None
             self._ack(up.client, mavlink.MAV_MISSION_OPERATION_CANCELLED)
             self._announce(mavlink.MAV_SEVERITY_WARNING,
                            f"{self.name} upload timed out at item {len(up.items)}: old {self.name.lower()} kept")
-            return
+            return self._take()
         up.retries += 1
         up.last_activity_s = now_s
         self._request(up)
+        return self._take()
+
+    def _take(self) -> Output:
+        out, self._out = self._out, []
+        return out
+
+    def _send(self, msg: mavlink.MAVLink_message, client: Client) -> None:
+        self._out.append(Reply(msg, client))
+
+    def _announce(self, severity: int, text: str) -> None:
+        self._out.append(Notice(severity, text))
 
     # -- upload ------------------------------------------------------------------------------
     def _refused_sender(self, client: Client) -> bool:
@@ -323,7 +362,7 @@ class MissionServer:
     def _request(self, up: _Upload) -> None:
         seq = len(up.items)
         cls = mavlink.MAVLink_mission_request_message if up.legacy else mavlink.MAVLink_mission_request_int_message
-        self._send(cls(up.client.sysid, up.client.compid, seq, mavlink.MAV_MISSION_TYPE_MISSION), up.client.addr)
+        self._send(cls(up.client.sysid, up.client.compid, seq, mavlink.MAV_MISSION_TYPE_MISSION), up.client)
 
     # -- download, clear ---------------------------------------------------------------------
     def _items_for_download(self) -> list[MissionItemInt]:
@@ -334,7 +373,7 @@ class MissionServer:
     def _on_request_list(self, msg, client: Client, now_s: float) -> None:
         count = len(self._items_for_download()) if msg.mission_type == mavlink.MAV_MISSION_TYPE_MISSION else 0
         self._send(mavlink.MAVLink_mission_count_message(client.sysid, client.compid, count, msg.mission_type),
-                   client.addr)
+                   client)
 
     def _on_request(self, msg, client: Client, now_s: float) -> None:
         items = self._items_for_download() if msg.mission_type == mavlink.MAV_MISSION_TYPE_MISSION else []
@@ -346,7 +385,7 @@ class MissionServer:
             reply = item.to_message(target_system=client.sysid, target_component=client.compid, as_int=False)
         else:
             reply = item.to_message(target_system=client.sysid, target_component=client.compid)
-        self._send(reply, client.addr)
+        self._send(reply, client)
 
     def _on_clear(self, msg, client: Client, now_s: float) -> None:
         if self._refused_sender(client):
@@ -365,8 +404,7 @@ class MissionServer:
             self._announce(mavlink.MAV_SEVERITY_WARNING, f"{self.name} upload cancelled: old {self.name.lower()} kept")
 
     def _ack(self, client: Client, result: int, *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
-        self._send(mavlink.MAVLink_mission_ack_message(client.sysid, client.compid, result, mission_type),
-                   client.addr)
+        self._send(mavlink.MAVLink_mission_ack_message(client.sysid, client.compid, result, mission_type), client)
 
 
 def _ids(sysids: frozenset[int]) -> str:

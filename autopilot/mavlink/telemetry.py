@@ -1,11 +1,6 @@
-"""The vessel's telemetry: the contract's streams, their rates on the vessel's clock, and the
-MAVLink messages built from SI state (degE7, cm/s, cdeg and ms appear only here).
-
-Streams (shared/CONTRACT.md, "MAVLink endpoints"): HEARTBEAT 1 Hz, SYS_STATUS 1 Hz,
-GLOBAL_POSITION_INT 5 Hz, ATTITUDE 5 Hz, VFR_HUD 2 Hz, MISSION_CURRENT 1 Hz; and a follower in
-FOLLOW sends NAMED_VALUE_FLOAT ``SLOT_ERR`` (its distance from its slot, metres) at 1 Hz. The clock is
-simulation time while the simulator runs (so rates scale with ``--speedup``) and wall time
-otherwise; :class:`StreamSchedule` is told which and restarts its deadlines when it changes.
+"""The vessel's telemetry encoders: the MAVLink messages built from SI state (degE7, cm/s, cdeg
+and ms appear only here and in :mod:`autopilot.mavlink.position`). Which streams go out and how
+often is the vessel's business (:mod:`autopilot.vessel.streams`).
 
 Frames: HIL/MAVLink NED — yaw and heading clockwise from north, vx north, vy east.
 """
@@ -13,25 +8,12 @@ Frames: HIL/MAVLink NED — yaw and heading clockwise from north, vx north, vy e
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink.position import cdeg, time_boot_ms
+from autopilot.mavlink.hil import RUDDER_INDEX, THROTTLE_INDEX
+from autopilot.mavlink.position import time_boot_ms
 from autopilot.state import NavState
-
-#: stream -> period in seconds of the vessel's clock
-STREAM_PERIODS_S = {
-    "HEARTBEAT": 1.0,
-    "SYS_STATUS": 1.0,
-    "GLOBAL_POSITION_INT": 0.2,
-    "ATTITUDE": 0.2,
-    "VFR_HUD": 0.5,
-    "MISSION_CURRENT": 1.0,
-    "SLOT_ERR": 1.0,  # a follower's NAMED_VALUE_FLOAT "SLOT_ERR" (its slot error, metres)
-}
-#: The peer link's own stream: this vessel's GLOBAL_POSITION_INT to the other vessels (>= 5 Hz).
-PEER_PERIOD_S = 0.2
 
 #: SYS_STATUS sensor bits: GPS, heading (3-D mag stands in), yaw and x/y control, motor outputs.
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
@@ -43,31 +25,6 @@ FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 0
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT)
-
-
-@dataclass(kw_only=True)
-class StreamSchedule:
-    """Deadlines per stream on one clock; :meth:`due` returns the streams to send now."""
-
-    periods_s: dict[str, float] = field(default_factory=lambda: dict(STREAM_PERIODS_S))
-    clock: str = "wall"  # "wall" or "sim"
-    _next_s: dict[str, float] = field(default_factory=dict)
-
-    def use_clock(self, clock: str) -> None:
-        """Switch clocks (sim <-> wall): every stream is due at once on the new one."""
-        if clock != self.clock:
-            self.clock = clock
-            self._next_s.clear()
-
-    def due(self, now_s: float) -> list[str]:
-        out = []
-        for name, period in self.periods_s.items():
-            nxt = self._next_s.get(name)
-            if nxt is None or now_s >= nxt or now_s < nxt - 2 * period:  # (clock went back: restart)
-                out.append(name)
-                # keep the grid (no drift) unless far behind
-                self._next_s[name] = now_s + period if nxt is None or now_s - nxt > period else nxt + period
-        return out
 
 
 def attitude(nav: NavState, *, time_s: float) -> mavlink.MAVLink_message:
@@ -123,3 +80,15 @@ SLOT_ERROR_NAME = "SLOT_ERR"
 def named_value_float(*, name: str, value: float, time_s: float) -> mavlink.MAVLink_message:
     """NAMED_VALUE_FLOAT ``name`` (at most 10 characters) = ``value``, stamped ``time_boot_ms``."""
     return mavlink.MAVLink_named_value_float_message(time_boot_ms(time_s), name.encode("ascii"), float(value))
+
+
+def actuator_controls(*, time_usec: int, rudder: float, throttle: float, armed: bool
+                      ) -> mavlink.MAVLink_hil_actuator_controls_message:
+    """The vessel's answer to a HIL state (the conventions of :mod:`autopilot.mavlink.hil`):
+    rudder and throttle clipped to [-1, 1] in their channels, stamped with the state's
+    ``time_usec``; built without a codec object (the lockstep's hot path)."""
+    controls = [0.0] * 16
+    controls[RUDDER_INDEX] = -1.0 if rudder < -1.0 else 1.0 if rudder > 1.0 else float(rudder)
+    controls[THROTTLE_INDEX] = -1.0 if throttle < -1.0 else 1.0 if throttle > 1.0 else float(throttle)
+    mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, 0)

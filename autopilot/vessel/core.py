@@ -1,0 +1,337 @@
+"""The vessel core: one vessel of the fleet as a MAVLink vehicle, without I/O.
+
+In the manner of aioquic's ``QuicConnection`` and h11, :class:`VesselCore` takes what arrives
+(:meth:`VesselCore.receive`: a message on one of its :class:`Link` s, with the sender's
+address and the time), the passing of time (:meth:`VesselCore.handle_timer`, due at
+:meth:`VesselCore.next_timer`) and finished route plans (:meth:`VesselCore.plan_finished`), and
+returns a :class:`CoreOutput`: the messages to send per link and destination, in order, the
+:class:`PlanJob` s to run off the event loop and lines for the log. It never touches a socket,
+a thread, the clock or stdout; it reads and writes the vessel's state directory through the
+injected ``store``. ``now`` is the host's monotonic clock in seconds (the asyncio adapter,
+:mod:`autopilot.vessel.process`, passes ``time.monotonic()``; tests and an in-process fleet
+their own clock).
+
+What the vessel does, by link:
+
+- **simulator** (HIL): every HIL_STATE_QUATERNION goes through the :class:`Pilot` and is
+  answered, first in the same output, by exactly one HIL_ACTUATOR_CONTROLS with the same
+  ``time_usec`` (the lockstep); a state with non-finite fields is counted
+  (:attr:`VesselCore.invalid_states`) and answered with neutral controls. OBSTACLE_DISTANCE is
+  the sensor's scan. A HEARTBEAT goes to the simulator at start, at 1 Hz and on mode changes.
+- **ground stations**: the mission protocol (:mod:`autopilot.vessel.missions`), commands
+  (:mod:`autopilot.vessel.commands`), parameters (:mod:`autopilot.vessel.parameters`);
+  telemetry and STATUSTEXT to every ground station (:mod:`autopilot.vessel.streams`).
+- **peers**: the other vessels' GLOBAL_POSITION_INT into the :class:`PeerTable` (stamped on
+  receipt with the vessel's clock; from a sysid not in the scenario or with bad fields counted
+  in :attr:`VesselCore.invalid_peer_messages`), this vessel's to the fleet at 5 Hz of simulation
+  time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`).
+
+The vessel's clock (:meth:`VesselCore.vessel_time_s`) is simulation time (HIL ``time_usec``)
+while states come within ``SIM_TIMEOUT_S``, else host time since :meth:`VesselCore.start`;
+telemetry rates and ``time_boot_ms`` use it. Failsafes: :mod:`autopilot.vessel.failsafe`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.formation.peers import PeerState, PeerTable
+from autopilot.mavlink import telemetry
+from autopilot.mavlink.hil import decode_hil_state, decode_obstacle_distance
+from autopilot.mavlink.link import Address
+from autopilot.mavlink.mission_items import MissionItemInt, home_item
+from autopilot.mavlink.mission_server import PROTOCOL_MESSAGES
+from autopilot.mavlink.position import decode_global_position_int
+from autopilot.navigation.chart import Chart
+from autopilot.navigation.helm import Helm, PlanRequest
+from autopilot.scenario import Scenario
+from autopilot.state import NavState, SectorScan
+from autopilot.vessel.commands import COMMAND_MESSAGES, CommandService
+from autopilot.vessel.failsafe import Failsafes
+from autopilot.vessel.missions import MissionService
+from autopilot.vessel.output import CoreOutput, Link, PeerId, To, Transmit
+from autopilot.vessel.parameters import PARAM_MESSAGES, ParameterService
+from autopilot.vessel.params import Params
+from autopilot.vessel.pilot import Pilot
+from autopilot.vessel.route_delivery import RouteDelivery, RouteReceiver
+from autopilot.vessel.streams import GroundStations, Telemetry
+
+__all__ = ["CoreOutput", "Link", "PeerId", "PlanJob", "To", "Transmit", "VesselCore", "VesselStore", "plan_route"]
+
+#: The vessel's HEARTBEAT to the simulator (so it learns our address), host s.
+SIM_HEARTBEAT_PERIOD_S = 1.0
+#: The planner's refusals (no route, a start on land...): the vessel reports and holds. Any
+#: other exception from a plan is a bug and propagates.
+PLANNER_REFUSALS = (TimeoutError, ValueError, RuntimeError, ArithmeticError)
+
+
+class VesselStore(Protocol):
+    """The vessel's persistence (:class:`autopilot.vessel.persist.StateDir`, or in memory);
+    ``save_*`` may raise OSError (the upload or PARAM_SET is then refused)."""
+
+    def load_params(self) -> dict[str, float]: ...
+    def save_params(self, overrides: Mapping[str, float]) -> None: ...
+    def load_mission(self) -> list[dict[str, Any]] | None: ...
+    def save_mission(self, items: list[dict[str, Any]]) -> None: ...
+
+
+def plan_route(chart: Chart, request: PlanRequest, *, method: str,
+               safety_distance_m: float | None) -> list[tuple[float, float]]:
+    """Plan with the project's planner (pure, CPU-bound): the route's vertices, local metres,
+    from ``request.start_xy_m`` through its waypoints; the request's own safety distance (a
+    re-plan's) if it has one, else ``safety_distance_m``."""
+    from autopilot.navigation.planner import plan_mission_route
+
+    if request.safety_distance_m is not None:
+        safety_distance_m = request.safety_distance_m
+    route = plan_mission_route(chart, start_xy_m=request.start_xy_m, waypoints_xy_m=list(request.waypoints_xy_m),
+                               method=method, safety_distance_m=safety_distance_m)
+    return [(float(x), float(y)) for x, y in route.waypoints_xy_m]
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanJob:
+    """A route to plan off the event loop: call :meth:`run` (pure, CPU-bound) in a worker
+    thread, then hand the result (or the exception it raised) back with
+    :meth:`VesselCore.plan_finished`."""
+
+    generation: int
+    request: PlanRequest
+    chart: Chart
+    method: str
+    safety_distance_m: float | None
+    requested_s: float  # host time the plan was asked for
+
+    def run(self) -> list[tuple[float, float]]:
+        return plan_route(self.chart, self.request, method=self.method, safety_distance_m=self.safety_distance_m)
+
+
+class VesselCore:
+    """One vessel, sans I/O (see the module's docstring). ``ground_stations``: addresses that
+    always get telemetry (the launcher's ground-station port), besides those heard."""
+
+    def __init__(self, *, scenario: Scenario, sysid: int, store: VesselStore,
+                 ground_stations: Sequence[Address] = ()) -> None:
+        self.scenario, self.sysid = scenario, sysid
+        self.chart = scenario.chart
+        self.parameters = ParameterService(self, scenario=scenario, store=store)
+        self.helm = Helm(params=self.params, chart=self.chart, home_xy_m=scenario.vessel(sysid).xy_m)
+        self.telemetry = Telemetry(self)
+        self.failsafes = Failsafes(self)
+        self.ground_stations = GroundStations(ground_stations)
+        self.missions = MissionService(self, store=store)
+        self.commands = CommandService(self)
+        self.peers = PeerTable()
+        self.pilot = Pilot.for_vessel(scenario, sysid=sysid, params=self.params, helm=self.helm, peers=self.peers)
+        self.peer_sysids = frozenset(v.sysid for v in scenario.vessels if v.sysid != sysid)
+        followers = tuple(v.sysid for v in scenario.followers) if self.pilot.leader is not None else ()
+        self.route_delivery = RouteDelivery(self, followers=followers) if followers else None
+        self.route_receiver = (None if self.pilot.follower is None
+                               else RouteReceiver(self, leader=scenario.leader.sysid))
+        self.nav: NavState | None = None
+        self.scan: SectorScan | None = None
+        #: the throttle last commanded, [-1, 1] (VFR_HUD)
+        self.throttle = 0.0
+        self.invalid_states = 0
+        self.invalid_peer_messages = 0
+        self._boot_s: float | None = None
+        self._next_sim_heartbeat_s: float | None = None
+        self._statustext_id = 0
+
+    # -- read-only views -------------------------------------------------------------------------
+    @property
+    def params(self) -> Params:
+        return self.parameters.params
+
+    def vessel_time_s(self, now: float) -> float:
+        """Simulation time while the simulator runs, else host time since start."""
+        if self.nav is not None and self.failsafes.sim_live(now):
+            return self.nav.time_s
+        return now - (now if self._boot_s is None else self._boot_s)
+
+    def home_item(self) -> MissionItemInt:
+        lat, lon = self.chart.latlon_of(self.helm.home_xy_m)
+        return home_item(lat_deg=lat, lon_deg=lon)
+
+    # -- entry points ----------------------------------------------------------------------------
+    def start(self, now: float) -> CoreOutput:
+        """The boot: warnings about the state directory as STATUSTEXT, the first heartbeats."""
+        out = CoreOutput()
+        self._boot(now)
+        for text in self.parameters.warnings + self.missions.warnings:
+            self.announce(out, mavlink.MAV_SEVERITY_WARNING, text)
+        self.send_heartbeats(out)
+        return out
+
+    def receive(self, link: Link, message: mavlink.MAVLink_message, addr: Address, now: float) -> CoreOutput:
+        """A message heard on ``link`` from ``addr``."""
+        out = CoreOutput()
+        if self._boot_s is None:
+            self._boot(now)
+        if link is Link.SIM:
+            mtype = message.get_type()
+            if mtype == "HIL_STATE_QUATERNION":
+                self._on_hil_state(out, message, now)
+            elif mtype == "OBSTACLE_DISTANCE":
+                self.scan = decode_obstacle_distance(message)
+        elif link is Link.GCS:
+            self._on_gcs(out, message, addr, now)
+        else:
+            self._on_peer(out, message, addr, now)
+        return out
+
+    def handle_timer(self, now: float) -> CoreOutput:
+        """Failsafes, protocol timeouts, route retries, wall-clock telemetry while no simulator
+        runs, the 1 Hz heartbeat to the simulator; nothing if nothing is due."""
+        out = CoreOutput()
+        if self._boot_s is None:
+            return out
+        self.failsafes.handle_timer(out, now)
+        self.ground_stations.expire(now)
+        self.missions.handle_timer(out, now)
+        for service in (self.route_receiver, self.route_delivery):
+            if service is not None:
+                service.handle_timer(out, now)
+        if not self.failsafes.sim_live(now):
+            self.telemetry.send_due(out, clock="wall", time_s=self.vessel_time_s(now), now=now)
+        nxt = self._next_sim_heartbeat_s
+        if nxt is not None and now >= nxt:
+            self._next_sim_heartbeat_s = nxt + SIM_HEARTBEAT_PERIOD_S if now - nxt < SIM_HEARTBEAT_PERIOD_S \
+                else now + SIM_HEARTBEAT_PERIOD_S
+            out.send(Link.SIM, self.telemetry.heartbeat(), To.SIMULATOR)
+        return out
+
+    def next_timer(self) -> float | None:
+        """The earliest ``now`` at which :meth:`handle_timer` has work (None before start)."""
+        if self._boot_s is None:
+            return None
+        times = [self._next_sim_heartbeat_s, self.failsafes.next_timer(), self.ground_stations.next_timer(),
+                 self.missions.next_timer()]
+        times += [s.next_timer() for s in (self.route_receiver, self.route_delivery) if s is not None]
+        # wall-clock telemetry: once the simulator is silent, on the schedule (restarted on the switch)
+        dead_s = self.failsafes.sim_dead_at_s()
+        schedule = self.telemetry.schedule
+        times.append(dead_s if schedule.clock != "wall" else max(dead_s, self._boot_s + schedule.next_due_s()))
+        return max(self._boot_s, min(t for t in times if t is not None))
+
+    def plan_finished(self, job: PlanJob, *, route: list[tuple[float, float]] | None,
+                      error: BaseException | None, now: float) -> CoreOutput:
+        """A planned route (or the planner's exception; a TimeoutError from the adapter's wait)."""
+        out = CoreOutput()
+        if error is not None:
+            if not isinstance(error, PLANNER_REFUSALS):
+                raise error
+            if not isinstance(error, TimeoutError):
+                out.log(f"planner failed: {error!r}")
+            self.helm.route_failed(job.generation, str(error) or type(error).__name__)
+        elif route is None:
+            raise ValueError("plan_finished needs the route or the error")
+        elif self.helm.accept_route(job.generation, route):
+            self.announce(out, mavlink.MAV_SEVERITY_INFO, f"Route planned: {len(route)} points in "
+                                                          f"{now - job.requested_s:.1f} s")
+            if self.route_delivery is not None:
+                self.route_delivery.new_route(out, route, now)
+        self.handle_helm_events(out, self.helm.take_events(), now)
+        return out
+
+    # -- for the services ------------------------------------------------------------------------
+    def announce(self, out: CoreOutput, severity: int, text: str) -> None:
+        """A STATUSTEXT to every ground station (and a log line)."""
+        out.log(text)
+        self._statustext_id = self._statustext_id % 65535 + 1
+        for msg in telemetry.statustext_chunks(severity, text, chunk_id=self._statustext_id):
+            out.send(Link.GCS, msg, To.GROUND_STATIONS)
+
+    def send_heartbeats(self, out: CoreOutput) -> None:
+        """The HEARTBEAT (mode, armed, failsafe) to every ground station and the simulator."""
+        heartbeat = self.telemetry.heartbeat()
+        out.send(Link.GCS, heartbeat, To.GROUND_STATIONS)
+        out.send(Link.SIM, heartbeat, To.SIMULATOR)
+
+    def handle_helm_events(self, out: CoreOutput, events: Sequence[Any], now: float) -> None:
+        """The pilot's and helm's events on the wire, then the helm's route request as a PlanJob."""
+        for event in events:
+            if event.kind == "reached":
+                out.send(Link.GCS, mavlink.MAVLink_mission_item_reached_message(event.seq), To.GROUND_STATIONS)
+                self.announce(out, mavlink.MAV_SEVERITY_INFO, event.text)
+                out.send(Link.GCS, self.telemetry.mission_current(), To.GROUND_STATIONS)
+            elif event.kind == "mode":
+                self.send_heartbeats(out)
+            else:
+                self.announce(out, event.severity, event.text)
+        request = self.helm.take_plan_request()
+        if request is not None:
+            mission = self.scenario.mission
+            self.announce(out, mavlink.MAV_SEVERITY_INFO,
+                          ("Re-planning " if request.purpose == "replan" else "Planning ")
+                          + f"{mission.planner.upper()} route to "
+                          + ("home" if request.purpose == "home" else f"{len(request.waypoints_xy_m)} waypoints"))
+            out.plan_jobs.append(PlanJob(generation=request.generation, request=request,
+                                         chart=self.pilot.planning_chart, method=mission.planner,
+                                         safety_distance_m=mission.safety_distance_m, requested_s=now))
+
+    # -- the links -------------------------------------------------------------------------------
+    def _boot(self, now: float) -> None:
+        self._boot_s = now
+        self._next_sim_heartbeat_s = now + SIM_HEARTBEAT_PERIOD_S
+
+    def _on_hil_state(self, out: CoreOutput, msg: mavlink.MAVLink_message, now: float) -> None:
+        time_usec = int(msg.time_usec)
+        nav = decode_hil_state(msg, self.chart.geo)
+        if not all(map(math.isfinite, (nav.time_s, *nav.xy_m, nav.heading_rad, *nav.vel_xy_mps,
+                                       nav.yaw_rate_radps, nav.water_speed_mps))):
+            self.invalid_states += 1
+            out.send(Link.SIM, telemetry.actuator_controls(time_usec=time_usec, rudder=0.0, throttle=0.0,
+                                                           armed=self.helm.armed), To.SIMULATOR)
+            return
+        self.nav = nav
+        step = self.pilot.step(nav, self.scan)
+        self.throttle = step.throttle
+        out.send(Link.SIM, telemetry.actuator_controls(time_usec=time_usec, rudder=step.rudder,
+                                                       throttle=step.throttle, armed=self.helm.armed), To.SIMULATOR)
+        self.failsafes.state_received(out, time_usec=time_usec, now=now)
+        self.handle_helm_events(out, step.events, now)
+        self.telemetry.send_due(out, clock="sim", time_s=nav.time_s, now=now)
+        self.telemetry.send_peer_state(out, nav)
+
+    def _on_gcs(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> None:
+        self.ground_stations.heard(addr, now)
+        self.failsafes.gcs_heard(out, now)
+        mtype = msg.get_type()
+        if mtype in PROTOCOL_MESSAGES:
+            self.missions.handle(out, msg, addr, now)
+        elif mtype in COMMAND_MESSAGES:
+            self.commands.handle(out, msg, addr, now)
+        elif mtype in PARAM_MESSAGES:
+            self.parameters.handle(out, msg, addr)
+        # HEARTBEAT, REQUEST_DATA_STREAM (streams are fixed), FILE_TRANSFER_PROTOCOL (MAVProxy
+        # falls back to PARAM_REQUEST_LIST) and anything else: heard, nothing to answer.
+
+    def _on_peer(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> None:
+        src = msg.get_srcSystem()
+        if src == self.sysid:
+            return
+        mtype = msg.get_type()
+        if mtype in PROTOCOL_MESSAGES:
+            if self.route_receiver is not None:
+                self.route_receiver.handle(out, msg, addr, now)
+            elif self.route_delivery is not None:
+                self.route_delivery.receive(out, msg, src, now)
+            return
+        if mtype != "GLOBAL_POSITION_INT":
+            return
+        if src not in self.peer_sysids:
+            self.invalid_peer_messages += 1
+            return
+        report = decode_global_position_int(msg)
+        try:
+            self.peers.update(PeerState(sysid=src, xy_m=self.chart.local_of(report.lat_deg, report.lon_deg),
+                                        velocity_xy_mps=report.vel_en_mps, heading_rad=report.course_or_heading_rad,
+                                        time_s=self.vessel_time_s(now)))
+        except ValueError:
+            self.invalid_peer_messages += 1
