@@ -28,8 +28,8 @@ from autopilot.ground.bridge import (
     collision_event, command_plan, parse_command, parse_mqtt_url, reconnect_delay_s,
     state_payload, statustext_event,
 )
-from autopilot.formation.consensus import formation_slots_fwd_stbd_m, slot_offset_xy_m
-from autopilot.ground.station import VesselTelemetry
+from autopilot.formation.slots import formation_slots_fwd_stbd_m, slot_offset_xy_m
+from autopilot.ground.vessel_telemetry import VesselTelemetry
 from autopilot.geo import GeoOrigin
 from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.ports import FleetPorts

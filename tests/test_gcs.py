@@ -13,9 +13,9 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.ground.station import (
-    GcsParams, GroundStation, NoResponse, Refused, VesselNotFound, mission_complete, route_progress_m, slot_error_m,
-)
+from autopilot.ground.errors import NoResponse, Refused, VesselNotFound
+from autopilot.ground.progress import route_progress_m, slot_error_m
+from autopilot.ground.station import GcsParams, GroundStation, mission_complete
 from autopilot.mavlink.link import MavEndpoint
 from autopilot.ground.missionfile import read_mission_file
 
@@ -389,8 +389,9 @@ def test_the_view_shows_progress_slot_errors_modes_and_avoidance():
     import time
     from types import SimpleNamespace
 
-    from autopilot.cli.gcs import ViewGeometry, format_snapshot, progress_bar, snapshot
-    from autopilot.ground.station import StatusEvent, VesselTelemetry
+    from autopilot.cli.gcs import format_snapshot, progress_bar
+    from autopilot.ground.progress import ViewGeometry, snapshot
+    from autopilot.ground.vessel_telemetry import StatusEvent, VesselTelemetry
     from autopilot.geo import GeoOrigin
     from autopilot.ground.missionfile import MissionFileItem
 

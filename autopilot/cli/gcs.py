@@ -22,10 +22,13 @@ import asyncio
 import math
 import sys
 import time
-from dataclasses import dataclass, field
-from typing import TextIO
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, TextIO
 
 from autopilot.cli import EXIT_FAILED, EXIT_OK, BadInput
+
+if TYPE_CHECKING:
+    from autopilot.ground.progress import FleetSnapshot, FollowerRow, ViewGeometry
 
 DEFAULT_CONNECT = "udpin:0.0.0.0:14550"
 DEFAULT_LEADER_SYSID = 1
@@ -197,6 +200,7 @@ async def _action(gcs, args: argparse.Namespace, *, mission, scenario, view: "Fl
 
 async def watch(gcs, view: "FleetView", *, leader: int, scenario, timeout_s: float | None) -> int:
     """The live view until the mission ends (0), the leader is lost or ``timeout_s`` passes (1)."""
+    from autopilot.ground.progress import ViewGeometry
     from autopilot.ground.station import GcsError, mission_complete
 
     if leader not in gcs.vessels:
@@ -226,106 +230,6 @@ async def watch(gcs, view: "FleetView", *, leader: int, scenario, timeout_s: flo
 # ------------------------------------------------------------------------------------------------
 # The view: shared by ``gcs watch``, ``gcs status`` and ``fleetpilot run``'s progress
 # ------------------------------------------------------------------------------------------------
-@dataclass(frozen=True, kw_only=True)
-class ViewGeometry:
-    """What the view needs beside telemetry: the leader, its route in a local frame (metres
-    from ``geo``), the followers' slots and the formation's tolerance (when known)."""
-
-    leader: int
-    geo: object | None = None  # autopilot.geo.GeoOrigin
-    route_xy_m: tuple[tuple[float, float], ...] = ()
-    route_seqs: tuple[int, ...] = ()  # the mission seq of each route point
-    slots_fwd_stbd_m: dict[int, tuple[float, float]] = field(default_factory=dict)
-    tolerance_m: float | None = None
-
-    @classmethod
-    def of(cls, *, leader: int, mission, scenario=None) -> "ViewGeometry":
-        """From the leader's mission (home first) and, if given, the scenario's formation."""
-        from autopilot.geo import GeoOrigin
-
-        geo = scenario.world.origin if scenario is not None else None
-        points = [it for it in mission if it.has_position]
-        if geo is None and points:
-            geo = GeoOrigin(lat_deg=points[0].lat_deg, lon_deg=points[0].lon_deg)
-        slots: dict[int, tuple[float, float]] = {}
-        tolerance = None
-        if scenario is not None:
-            from autopilot.formation.consensus import formation_slots_fwd_stbd_m
-
-            slots = formation_slots_fwd_stbd_m(scenario.formation, [v.sysid for v in scenario.followers])
-            tolerance = scenario.formation.tolerance_m
-        route = tuple(geo.to_local_m(it.lat_deg, it.lon_deg) for it in points) if geo is not None else ()
-        return cls(leader=leader, geo=geo, route_xy_m=route, route_seqs=tuple(it.seq for it in points),
-                   slots_fwd_stbd_m=slots, tolerance_m=tolerance)
-
-
-@dataclass(frozen=True, kw_only=True)
-class FollowerRow:
-    sysid: int
-    mode: str
-    armed: bool
-    slot_error_m: float | None
-    avoiding: bool
-
-
-@dataclass(frozen=True, kw_only=True)
-class FleetSnapshot:
-    """One moment of the fleet as the view shows it."""
-
-    time_s: float | None
-    leader: int
-    leader_mode: str
-    leader_armed: bool
-    along_m: float | None
-    route_m: float | None
-    waypoint: str
-    followers: tuple[FollowerRow, ...]
-
-
-def snapshot(gcs, geometry: ViewGeometry) -> FleetSnapshot:
-    """The fleet now, from the ground station's telemetry."""
-    from autopilot.ground.station import route_progress_m, slot_error_m
-    from autopilot.ground.report import avoiding_now
-
-    lead = gcs.vessels.get(geometry.leader)
-    now = time.monotonic()
-    max_age_s = gcs.params.vessel_lost_s
-
-    def fresh(v) -> bool:  # a stale position shows as unknown, never as a number
-        return v is not None and v.position_fresh(now, max_age_s=max_age_s)
-
-    along = total = None
-    lead_xy = None
-    if fresh(lead) and geometry.geo is not None:
-        lead_xy = geometry.geo.to_local_m(lead.lat_deg, lead.lon_deg)
-        if len(geometry.route_xy_m) >= 2:
-            target = (geometry.route_seqs.index(lead.mission_seq)
-                      if lead.mission_seq in geometry.route_seqs else None)
-            along, total = route_progress_m(geometry.route_xy_m, lead_xy, target_index=target)
-    waypoint = "-"
-    if lead is not None and lead.mission_seq is not None and geometry.route_seqs:
-        waypoint = f"{lead.mission_seq}/{geometry.route_seqs[-1]}"
-    times = [v.time_s for v in gcs.vessels.values() if v.time_s is not None]
-    rows = []
-    for sysid in sorted(gcs.vessels):
-        if sysid == geometry.leader:
-            continue
-        v = gcs.vessels[sysid]
-        error = v.reported_slot_error_m
-        if (error is None and lead_xy is not None and lead.course_rad is not None and fresh(v)
-                and sysid in geometry.slots_fwd_stbd_m):
-            error = slot_error_m(leader_xy_m=lead_xy, leader_course_rad=lead.course_rad,
-                                 follower_xy_m=geometry.geo.to_local_m(v.lat_deg, v.lon_deg),
-                                 slot_fwd_stbd_m=geometry.slots_fwd_stbd_m[sysid])
-        rows.append(FollowerRow(sysid=sysid, mode=v.mode, armed=v.armed, slot_error_m=error,
-                                avoiding=avoiding_now(v.events)))
-    return FleetSnapshot(
-        time_s=max(times) if times else None, leader=geometry.leader,
-        leader_mode=lead.mode if lead is not None else "unheard", leader_armed=bool(lead and lead.armed),
-        along_m=along, route_m=total, waypoint=waypoint, followers=tuple(rows),
-    )
-
-
 def progress_bar(fraction: float | None, *, width: int = PROGRESS_BAR_CHARS) -> str:
     """``[#########-----]`` for a fraction in [0, 1] (clamped); blanks when unknown."""
     if fraction is None or not math.isfinite(fraction):
@@ -416,6 +320,8 @@ class FleetView:
         if not (force or self.live or now - self._last_print_s >= self.period_s):
             return
         self._last_print_s = now
+        from autopilot.ground.progress import snapshot
+
         text = format_snapshot(snapshot(gcs, self.geometry), tolerance_m=self.geometry.tolerance_m,
                                one_line=not self.live)
         self._clear_block()

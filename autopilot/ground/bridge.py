@@ -64,11 +64,12 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.formation.consensus import formation_slots_fwd_stbd_m
+from autopilot.formation.slots import formation_slots_fwd_stbd_m
 from autopilot.formation.events import EventKind
-from autopilot.ground.station import (
-    SLOT_ERROR_VALUE_NAME, GcsError, GcsParams, GroundStation, Refused, StatusEvent, VesselTelemetry, slot_error_m,
-)
+from autopilot.ground.errors import GcsError, Refused
+from autopilot.ground.progress import slot_error_m
+from autopilot.ground.station import GcsParams, GroundStation
+from autopilot.ground.vessel_telemetry import SLOT_ERROR_VALUE_NAME, StatusEvent, VesselTelemetry
 from autopilot.geo import GeoOrigin
 from autopilot.mavlink.link import Address, parse_udp_url
 from autopilot.mavlink.modes import Mode, mode_name

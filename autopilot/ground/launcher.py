@@ -315,9 +315,9 @@ class EventRecorder:
 
 async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str], None] = print) -> RunResult:
     """Start the fleet, fly the scenario, stop every process, write the outputs. ``view`` (a
-    :class:`autopilot.cli.gcs.FleetView`) shows progress. Cancellation (Ctrl-C, SIGTERM) stops
+    :class:`autopilot.cli.gcs.FleetView`, or anything with its methods) shows progress. Cancellation (Ctrl-C, SIGTERM) stops
     the fleet just the same and returns an interrupted result."""
-    from autopilot.cli.gcs import ViewGeometry
+    from autopilot.ground.progress import ViewGeometry
     from autopilot.ground.station import GcsError, GroundStation
     from autopilot.ground.missionfile import scenario_mission
     from autopilot.ground.report import GCS_EVENTS_FILE, write_report

@@ -1,21 +1,15 @@
 """The ground station: an asyncio MAVLink client of the fleet over :class:`autopilot.mavlink.link.MavEndpoint`.
 
 It discovers vessels by their HEARTBEAT (component 1, an autopilot), keeps each one's latest
-telemetry (:class:`VesselTelemetry`), records each one's traffic to ``vessel-<sysid>.tlog``, and
-speaks the client side of the MAVLink services (REFERENCE.md, "Mission protocol", "Commands"):
+telemetry (:class:`autopilot.ground.vessel_telemetry.VesselTelemetry`), records each one's traffic to ``vessel-<sysid>.tlog``, and
+speaks the client side of the MAVLink services (MAVLink's mission and command protocols):
 
-- mission upload (:func:`autopilot.mavlink.mission_client.upload_items`, which the leader uses for its
-  route too): ``MISSION_COUNT`` -> answer every ``MISSION_REQUEST_INT`` (or the deprecated
-  ``MISSION_REQUEST``) for any ``seq``, in any order -> ``MISSION_ACK``; the last message is sent
-  again after each silent timeout (the specification's 1500 ms), at most 5 times in a row, then
-  the transfer is cancelled (``MISSION_ACK`` MAV_MISSION_OPERATION_CANCELLED to the vehicle);
-- mission download (``MISSION_REQUEST_LIST`` -> ``MISSION_COUNT`` -> ``MISSION_REQUEST_INT``
-  each -> ``MISSION_ITEM_INT`` -> our ``MISSION_ACK``) and clear (``MISSION_CLEAR_ALL``);
+- the mission protocol's upload, download and clear (:mod:`autopilot.ground.mission_transfers`);
 - commands: ``COMMAND_LONG`` sent again about every 0.5 s without an answer, 3 retries, with
   ``confirmation`` counting the attempts; ``COMMAND_ACK`` MAV_RESULT_ACCEPTED is success, any
   other final result raises :class:`Refused`, MAV_RESULT_IN_PROGRESS extends the wait.
 
-Vessels speak as ArduPilot Rover boats (CONTRACT.md): modes are Rover's ``custom_mode`` numbers
+Vessels speak as ArduPilot Rover boats: modes are Rover's ``custom_mode`` numbers
 (:mod:`autopilot.mavlink.modes`), mission item 0 is home and ``time_boot_ms`` of their telemetry is the
 simulation's time. Who to send to: the address given for the sysid (the launcher knows each
 vessel's port), else where that vessel's heartbeats come from (as QGroundControl does), else the
@@ -33,49 +27,20 @@ import contextlib
 import math
 import time
 from collections.abc import Callable, Collection, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.ground.errors import GcsError, NoResponse, Refused, VesselNotFound, enum_name
+from autopilot.ground.mission_transfers import MissionTransfers
+from autopilot.ground.vessel_telemetry import VESSEL_COMPID, StatusEvent, StatusTextJoiner, VesselTelemetry
 from autopilot.mavlink.link import Address, MavEndpoint
-from autopilot.mavlink.mission_client import UPLOAD_REPLIES, TransferRefused, TransferTimeout, upload_items
-from autopilot.ground.missionfile import Mission, MissionFileItem, from_wire, to_wire
-from autopilot.mavlink.mission_items import MissionItemInt
-from autopilot.mavlink.modes import Mode, mode_name, mode_number
-from autopilot.mavlink.position import decode_global_position_int
+from autopilot.mavlink.modes import Mode, mode_number
 from autopilot.mavlink.tlog import TlogWriter
 
-VESSEL_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
-STATUSTEXT_CHARS = 50
 #: messages after which a watcher looks again (they change a mode or a mission's progress)
 PROGRESS_MESSAGES = frozenset({"HEARTBEAT", "MISSION_CURRENT", "MISSION_ITEM_REACHED", "STATUSTEXT"})
-#: below this speed over ground the course is the heading (GLOBAL_POSITION_INT hdg), m/s
-COURSE_MIN_SPEED_MPS = 0.05
-#: NAMED_VALUE_FLOAT name under which a follower may report its own slot error, metres
-SLOT_ERROR_VALUE_NAME = "SLOT_ERR"
-SEVERITY_NAMES = {v: k.removeprefix("MAV_SEVERITY_") for k, v in vars(mavlink).items()
-                  if k.startswith("MAV_SEVERITY_") and isinstance(v, int)}
-
-
-class GcsError(Exception):
-    """A ground-station operation that did not succeed; ``str()`` is one line."""
-
-
-class Refused(GcsError):
-    """The vessel answered no (a MISSION_ACK error or a COMMAND_ACK other than ACCEPTED)."""
-
-    def __init__(self, sysid: int, what: str, result: str) -> None:
-        self.sysid, self.what, self.result = sysid, what, result
-        super().__init__(f"vessel {sysid} refused {what}: {result}")
-
-
-class NoResponse(GcsError):
-    """The vessel did not answer within the timeouts and retries."""
-
-
-class VesselNotFound(GcsError):
-    """No heartbeat from the vessel (or from any vessel) in time."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -104,65 +69,7 @@ class GcsParams:
             raise ValueError("retries must be >= 0")
 
 
-@dataclass(frozen=True, kw_only=True)
-class StatusEvent:
-    """A STATUSTEXT a vessel sent: ``time_s`` is the vessel's simulation time when it arrived
-    (its latest ``time_boot_ms``; None before any telemetry), ``wall_s`` the Unix time."""
-
-    sysid: int
-    time_s: float | None
-    wall_s: float
-    severity: int
-    text: str
-
-    @property
-    def severity_name(self) -> str:
-        return SEVERITY_NAMES.get(self.severity, str(self.severity))
-
-
-@dataclass(kw_only=True)
-class VesselTelemetry:
-    """What the ground station knows of one vessel, from its latest messages.
-
-    Positions WGS84 degrees; ``course_rad`` clockwise from north (GLOBAL_POSITION_INT ``hdg``,
-    else the velocity's direction), ``speed_mps`` over ground; ``time_s`` the vessel's clock
-    (``time_boot_ms``: simulation time). ``heartbeat_monotonic_s`` is this process's clock."""
-
-    sysid: int
-    address: Address | None = None
-    heartbeat_monotonic_s: float = -math.inf
-    vehicle_type: int | None = None
-    custom_mode: int | None = None
-    armed: bool = False
-    system_status: int | None = None
-    time_s: float | None = None
-    position_monotonic_s: float = -math.inf  # when the last GLOBAL_POSITION_INT came, this process's clock
-    lat_deg: float | None = None
-    lon_deg: float | None = None
-    course_rad: float | None = None
-    speed_mps: float | None = None
-    mission_seq: int | None = None
-    mission_total: int | None = None
-    mission_state: int | None = None
-    reached_seqs: set[int] = field(default_factory=set)
-    events: list[StatusEvent] = field(default_factory=list)
-    #: a follower's own slot error, metres, if it sends NAMED_VALUE_FLOAT "SLOT_ERR"
-    reported_slot_error_m: float | None = None
-
-    @property
-    def mode(self) -> str:
-        return mode_name(self.custom_mode)
-
-    def age_s(self, now_monotonic_s: float) -> float:
-        """Seconds since the last heartbeat."""
-        return now_monotonic_s - self.heartbeat_monotonic_s
-
-    def position_fresh(self, now_monotonic_s: float, *, max_age_s: float) -> bool:
-        """True if a position has come within ``max_age_s`` (wall seconds)."""
-        return self.lat_deg is not None and now_monotonic_s - self.position_monotonic_s <= max_age_s
-
-
-class GroundStation:
+class GroundStation(MissionTransfers):
     """A MAVLink ground station on one UDP socket; open with :meth:`open`, close with
     :meth:`close` (or ``async with``). Run :meth:`heartbeat_loop` in the owner's TaskGroup so
     the vessels see a ground station (and, on ``udpout:``, know where to send)."""
@@ -180,7 +87,7 @@ class GroundStation:
         self._subscriptions: list[tuple[int, frozenset[str], asyncio.Queue]] = []
         self._seen = asyncio.Event()
         self._progress = asyncio.Event()
-        self._chunks: dict[tuple[int, int], dict[int, str]] = {}
+        self._texts = StatusTextJoiner()
 
     # -- life cycle ---------------------------------------------------------------------------
     @classmethod
@@ -313,32 +220,8 @@ class GroundStation:
         mtype = msg.get_type()
         if mtype in PROGRESS_MESSAGES:
             self._progress.set()
-        if mtype == "HEARTBEAT":
-            v.heartbeat_monotonic_s = time.monotonic()
-            v.address = addr
-            v.vehicle_type, v.custom_mode, v.system_status = msg.type, msg.custom_mode, msg.system_status
-            v.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            self._seen.set()
-        elif mtype == "GLOBAL_POSITION_INT":
-            report = decode_global_position_int(msg)
-            v.time_s = report.time_s
-            v.lat_deg, v.lon_deg = report.lat_deg, report.lon_deg
-            v.position_monotonic_s = time.monotonic()
-            v.speed_mps = report.speed_mps
-            if v.speed_mps > COURSE_MIN_SPEED_MPS:  # course over ground, as the slots are defined
-                ve_mps, vn_mps = report.vel_en_mps
-                v.course_rad = math.atan2(ve_mps, vn_mps) % (2.0 * math.pi)
-            elif report.heading_rad is not None:  # nearly stopped: the heading
-                v.course_rad = report.heading_rad
-        elif mtype == "MISSION_CURRENT":
-            v.mission_seq, v.mission_total = msg.seq, msg.total
-            v.mission_state = getattr(msg, "mission_state", None)
-        elif mtype == "MISSION_ITEM_REACHED":
-            v.reached_seqs.add(msg.seq)
-        elif mtype == "NAMED_VALUE_FLOAT" and msg.name.rstrip("\x00") == SLOT_ERROR_VALUE_NAME:
-            v.reported_slot_error_m = float(msg.value) if math.isfinite(msg.value) else None
-        elif mtype == "STATUSTEXT":
-            text = self._statustext(v.sysid, msg)
+        if mtype == "STATUSTEXT":
+            text = self._texts.text(v.sysid, msg)
             if text is None:
                 return  # a chunk of a longer text: wait for the rest
             event = StatusEvent(sysid=v.sysid, time_s=v.time_s, wall_s=time.time(), severity=msg.severity,
@@ -347,20 +230,10 @@ class GroundStation:
             self.events.append(event)
             if self._on_event is not None:
                 self._on_event(event)
-
-    def _statustext(self, sysid: int, msg: mavlink.MAVLink_statustext_message) -> str | None:
-        """The whole text of a STATUSTEXT, or None while chunks of it are missing (MAVLink 2
-        chunking: chunks share a non-zero ``id``; the last one is shorter than 50 characters)."""
-        text = msg.text.rstrip("\x00")
-        chunk_id = getattr(msg, "id", 0)
-        if not chunk_id:
-            return text
-        parts = self._chunks.setdefault((sysid, chunk_id), {})
-        parts[getattr(msg, "chunk_seq", 0)] = text
-        if len(text) >= STATUSTEXT_CHARS:
-            return None
-        del self._chunks[(sysid, chunk_id)]
-        return "".join(parts[k] for k in sorted(parts))
+            return
+        v.update(msg, addr, now_monotonic_s=time.monotonic())
+        if mtype == "HEARTBEAT":
+            self._seen.set()
 
     @contextlib.contextmanager
     def _subscribe(self, sysid: int, types: Collection[str]) -> Iterator[asyncio.Queue]:
@@ -420,88 +293,13 @@ class GroundStation:
         for tlog in self._tlogs.values():
             tlog.flush()
 
-    # -- mission protocol ---------------------------------------------------------------------
-    async def upload_mission(self, sysid: int, items: Sequence[MissionFileItem],
-                             *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
-        """Upload ``items`` (seq 0..n-1, item 0 home) to a vessel. Returns when it answers
-        MAV_MISSION_ACCEPTED; raises :class:`Refused` (an error MISSION_ACK) or
-        :class:`NoResponse` (after the retries; the transfer is then cancelled)."""
-        p = self.params
-        with self._subscribe(sysid, UPLOAD_REPLIES) as queue:
-            try:
-                await upload_items(
-                    [to_wire(it) for it in items], send=lambda msg: self.send(sysid, msg),
-                    receive=lambda timeout_s: self._next_for_us(queue, timeout_s=timeout_s, mission_type=mission_type),
-                    target_system=sysid, target_component=VESSEL_COMPID, timeout_s=p.mission_timeout_s,
-                    retries=p.mission_retries, mission_type=mission_type)
-            except TransferTimeout as exc:
-                raise NoResponse(f"vessel {sysid}: mission upload timed out after {p.mission_retries} "
-                                 f"retries of {exc.last_type}") from None
-            except TransferRefused as exc:
-                raise Refused(sysid, "the mission", _enum_name("MAV_MISSION_RESULT", exc.result)) from None
-        vessel = self.vessels.get(sysid)
-        if vessel is not None and mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
-            vessel.reached_seqs.clear()  # a new mission: nothing of it reached yet
-            vessel.mission_state = None
-
-    async def download_mission(self, sysid: int,
-                               *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> Mission:
-        """The vessel's mission (item 0 home); raises :class:`NoResponse` or :class:`Refused`."""
-        p = self.params
-        with self._subscribe(sysid, ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ACK")) as queue:
-            request: mavlink.MAVLink_message = mavlink.MAVLink_mission_request_list_message(
-                sysid, VESSEL_COMPID, mission_type)
-            msg = await self._exchange(sysid, queue, request, lambda m: m.get_type() in ("MISSION_COUNT", "MISSION_ACK"),
-                                       timeout_s=p.mission_timeout_s, retries=p.mission_retries,
-                                       mission_type=mission_type, what="the mission count")
-            if msg.get_type() == "MISSION_ACK":
-                raise Refused(sysid, "the mission download", _enum_name("MAV_MISSION_RESULT", msg.type))
-            items: list[MissionFileItem] = []
-            for seq in range(msg.count):
-                request = mavlink.MAVLink_mission_request_int_message(sysid, VESSEL_COMPID, seq, mission_type)
-                item_msg = await self._exchange(
-                    sysid, queue, request, lambda m, seq=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == seq,
-                    timeout_s=p.mission_timeout_s, retries=p.mission_retries, mission_type=mission_type,
-                    what=f"mission item {seq}")
-                try:
-                    items.append(from_wire(MissionItemInt.from_message(item_msg)))
-                except ValueError as exc:
-                    self.send(sysid, mavlink.MAVLink_mission_ack_message(
-                        sysid, VESSEL_COMPID, mavlink.MAV_MISSION_UNSUPPORTED, mission_type))
-                    raise GcsError(f"vessel {sysid}: mission item {seq} cannot be read: {exc}") from None
-            self.send(sysid, mavlink.MAVLink_mission_ack_message(
-                sysid, VESSEL_COMPID, mavlink.MAV_MISSION_ACCEPTED, mission_type))
-            return tuple(items)
-
-    async def clear_mission(self, sysid: int, *, mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> None:
-        """MISSION_CLEAR_ALL; raises :class:`NoResponse` or :class:`Refused`."""
-        p = self.params
-        with self._subscribe(sysid, ("MISSION_ACK",)) as queue:
-            msg = await self._exchange(sysid, queue, mavlink.MAVLink_mission_clear_all_message(
-                sysid, VESSEL_COMPID, mission_type), lambda m: True, timeout_s=p.mission_timeout_s,
-                retries=p.mission_retries, mission_type=mission_type, what="the mission clear")
-        if msg.type != mavlink.MAV_MISSION_ACCEPTED:
-            raise Refused(sysid, "clearing the mission", _enum_name("MAV_MISSION_RESULT", msg.type))
-
-    async def _exchange(self, sysid: int, queue: asyncio.Queue, request: mavlink.MAVLink_message,
-                        accept: Callable[[mavlink.MAVLink_message], bool], *, timeout_s: float, retries: int,
-                        mission_type: int | None, what: str) -> mavlink.MAVLink_message:
-        """Send ``request`` until a message ``accept`` takes arrives (at most ``retries`` resends)."""
-        for _ in range(retries + 1):
-            self.send(sysid, request)
-            try:
-                return await self._next_for_us(queue, timeout_s=timeout_s, mission_type=mission_type, accept=accept)
-            except TimeoutError:
-                continue
-        raise NoResponse(f"vessel {sysid}: no answer for {what} after {retries} retries")
-
     # -- command protocol ---------------------------------------------------------------------
     async def command(self, sysid: int, command: int, *params: float) -> None:
         """COMMAND_LONG ``command`` with up to 7 params; returns on MAV_RESULT_ACCEPTED, raises
         :class:`Refused` on another result and :class:`NoResponse` without any answer."""
         p = self.params
         values = [float(v) for v in params] + [0.0] * (7 - len(params))
-        name = _enum_name("MAV_CMD", command)
+        name = enum_name("MAV_CMD", command)
         with self._subscribe(sysid, ("COMMAND_ACK",)) as queue:
             for confirmation in range(p.command_retries + 1):
                 self.send(sysid, mavlink.MAVLink_command_long_message(
@@ -513,7 +311,7 @@ class GroundStation:
                         if ack.result == mavlink.MAV_RESULT_ACCEPTED:
                             return
                         if ack.result != mavlink.MAV_RESULT_IN_PROGRESS:
-                            raise Refused(sysid, name, _enum_name("MAV_RESULT", ack.result))
+                            raise Refused(sysid, name, enum_name("MAV_RESULT", ack.result))
                         wait_s = p.command_in_progress_s  # the vessel is working on it: wait, do not resend
                 except TimeoutError:
                     continue
@@ -531,11 +329,6 @@ class GroundStation:
     async def start_mission(self, sysid: int) -> None:
         """MISSION_START from the first item."""
         await self.command(sysid, mavlink.MAV_CMD_MISSION_START)
-
-
-def _enum_name(enum: str, value: int) -> str:
-    entry = mavlink.enums[enum].get(value)
-    return entry.name if entry is not None else f"{enum} {value}"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -570,46 +363,3 @@ def mission_complete(leader: VesselTelemetry | None, *, last_seq: int) -> bool:
     if leader is None or leader.custom_mode != Mode.HOLD:
         return False
     return last_seq in leader.reached_seqs or leader.mission_state == mavlink.MISSION_STATE_COMPLETE
-
-
-# ------------------------------------------------------------------------------------------------
-# What the live view shows: the leader's progress along its route, a follower's slot error
-# ------------------------------------------------------------------------------------------------
-def route_progress_m(
-    route_xy_m: Sequence[tuple[float, float]], xy_m: tuple[float, float], *, target_index: int | None = None
-) -> tuple[float, float]:
-    """(distance along the route, route length), metres, of a vessel at ``xy_m`` on the
-    polyline ``route_xy_m`` (local frame; home first). The vessel is projected on the leg that
-    ends at ``target_index`` (the point it is heading for, e.g. from MISSION_CURRENT), else on
-    the nearest leg; the projection is clamped to the leg."""
-    pts = [tuple(map(float, p)) for p in route_xy_m]
-    legs = [math.dist(a, b) for a, b in zip(pts, pts[1:])]
-    total_m = float(sum(legs))
-    if len(pts) < 2:
-        return 0.0, 0.0
-
-    def along(i: int) -> tuple[float, float]:  # (distance along the route, distance off it) on leg i
-        (ax, ay), (bx, by) = pts[i], pts[i + 1]
-        length = legs[i]
-        u = 0.0 if length == 0.0 else max(0.0, min(1.0, ((xy_m[0] - ax) * (bx - ax) + (xy_m[1] - ay) * (by - ay))
-                                                  / (length * length)))
-        off = math.dist(xy_m, (ax + u * (bx - ax), ay + u * (by - ay)))
-        return sum(legs[:i]) + u * length, off
-
-    if target_index is not None and 1 <= target_index < len(pts):
-        return along(target_index - 1)[0], total_m
-    return min((along(i) for i in range(len(legs))), key=lambda a_off: a_off[1])[0], total_m
-
-
-def slot_error_m(
-    *, leader_xy_m: tuple[float, float], leader_course_rad: float, follower_xy_m: tuple[float, float],
-    slot_fwd_stbd_m: tuple[float, float],
-) -> float:
-    """Distance, metres, from a follower to its slot: the slot is ``slot_fwd_stbd_m``
-    (forward, starboard) in the leader's frame, rotated with the leader's course over ground
-    (clockwise from north) by :func:`autopilot.formation.consensus.slot_offset_xy_m`, as the simulator's
-    ``slot_error_m`` of trajectory.csv is."""
-    from autopilot.formation.consensus import slot_offset_xy_m
-
-    offset = slot_offset_xy_m(slot_fwd_stbd_m, leader_course_rad)
-    return math.dist(follower_xy_m, (leader_xy_m[0] + offset[0], leader_xy_m[1] + offset[1]))
