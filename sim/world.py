@@ -33,7 +33,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from autopilot.formation.consensus import formation_slots_fwd_stbd_m, slot_offset_xy_m
+from autopilot.formation.slots import formation_slots_fwd_stbd_m, slot_offset_xy_m
 from autopilot.state import NavState
 from autopilot.scenario import Scenario
 from sim.sensors import ChartFix, LandScanner, RangeSensorParams, add_range_noise_m, circle_ranges_m

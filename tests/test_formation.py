@@ -11,21 +11,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autopilot.formation.consensus import (
-    FormationChoice,
     FormationGains,
-    FormationSource,
     choose_formation_source,
     consensus_velocity_mps,
     graph_matrices,
     propagate_along_route,
     saturate_velocity_mps,
     simulate_consensus,
-    slot_offset_xy_m,
     slot_tracking_velocity_mps,
-    slot_velocity_xy_mps,
-    v_slots_fwd_stbd_m,
     velocity_to_setpoints,
 )
+from autopilot.formation.events import FormationChoice, FormationSource
+from autopilot.formation.slots import slot_offset_xy_m, slot_velocity_xy_mps, v_slots_fwd_stbd_m
 from autopilot.units import KNOT_MPS
 
 # the paper's Table 1 (km -> m) and graph (eq. 19)

@@ -110,7 +110,7 @@ def test_the_fms_route_scenario_crosses_the_island_chart():
     # the V spreads 200 m either side of the leader's track: the route leaves it that much water
     assert fms.min_clearance_m >= 2.0 * s.formation.spacing_m * math.sin(math.radians(30.0))
     # the followers start in their V slots
-    from autopilot.formation.consensus import formation_slots_fwd_stbd_m, slot_offset_xy_m
+    from autopilot.formation.slots import formation_slots_fwd_stbd_m, slot_offset_xy_m
 
     slots = formation_slots_fwd_stbd_m(s.formation, [v.sysid for v in s.followers])
     for v in s.followers:

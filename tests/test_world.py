@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from autopilot.navigation.chart import Chart
-from autopilot.formation.consensus import formation_slots_fwd_stbd_m, slot_offset_xy_m
+from autopilot.formation.slots import formation_slots_fwd_stbd_m, slot_offset_xy_m
 from autopilot.scenario import load_scenario
 from autopilot.units import KNOT_MPS
 from sim.sensors import RangeSensorParams

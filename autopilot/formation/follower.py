@@ -14,8 +14,8 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
 2. **The law** (:func:`autopilot.formation.consensus.choose_formation_source`): consensus over the fresh
    vessels it ``listens_to``; the leader alone; the leader dead-reckoned along its route; or
    nothing (hold). Every change is announced once (its :class:`autopilot.formation.events.FormationChoice`).
-3. **The slot** eta_i (:func:`autopilot.formation.consensus.slot_offset_xy_m`) rotated with the leader's
-   course, and its rate eta_i' (:func:`autopilot.formation.consensus.slot_velocity_xy_mps`).
+3. **The slot** eta_i (:func:`autopilot.formation.slots.slot_offset_xy_m`) rotated with the leader's
+   course, and its rate eta_i' (:func:`autopilot.formation.slots.slot_velocity_xy_mps`).
 4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
    ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
 5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.apf.step_avoidance`) with the slot as
@@ -41,11 +41,11 @@ import numpy as np
 
 from autopilot.formation.apf import ApfParams, AvoidanceState, PeerRepulsionParams, peer_repulsion, step_avoidance
 from autopilot.formation.consensus import (
-    FormationGains, TurnRateEstimate, choose_formation_source,
-    consensus_velocity_mps, course_over_ground_rad, propagate_along_route, saturate_velocity_mps,
-    slot_offset_xy_m, slot_tracking_velocity_mps, slot_velocity_xy_mps, velocity_to_setpoints,
+    FormationGains, TurnRateEstimate, choose_formation_source, consensus_velocity_mps, course_over_ground_rad,
+    propagate_along_route, saturate_velocity_mps, slot_tracking_velocity_mps, velocity_to_setpoints,
 )
 from autopilot.formation.events import FormationChoice, FormationEvent, FormationSource
+from autopilot.formation.slots import slot_offset_xy_m, slot_velocity_xy_mps
 from autopilot.geo import wrap_pi
 from autopilot.state import NavState
 from autopilot.formation.lookout import Obstacles

@@ -32,9 +32,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.navigation.chart import Chart
-from autopilot.formation.consensus import leader_pace_factor, slot_offset_xy_m
+from autopilot.formation.consensus import leader_pace_factor
 from autopilot.formation.events import MarkedObstacle
 from autopilot.state import NavState
+from autopilot.formation.slots import slot_offset_xy_m
 from autopilot.formation.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, sensed_objects
 from autopilot.vessel.params import Params
 from autopilot.formation.peers import PeerTable

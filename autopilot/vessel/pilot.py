@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 from autopilot.navigation.chart import Chart
 from autopilot.formation.follower import Follower
-from autopilot.formation.consensus import formation_slots_fwd_stbd_m
+from autopilot.formation.slots import formation_slots_fwd_stbd_m
 from autopilot.formation.events import FormationEvent
 from autopilot.navigation.helm import Helm, HelmEvent, HelmOutput
 from autopilot.state import NavState, SectorScan
