@@ -1,0 +1,630 @@
+"""The fleet in one process: the real vessel core of every vessel, the simulator's world and the
+ground station's part of ``fleetpilot run``, in lockstep, every message as MAVLink bytes.
+
+The in-process twin of :mod:`sim.lockstep` plus :func:`autopilot.ground.launcher.fly_scenario`.
+**This is the one module of** ``sim`` **that links the onboard vessel**
+(:class:`autopilot.vessel.core.VesselCore`, one per vessel of the scenario) in place of the
+vessel processes, and the ground side's mission file, report and ground-station receive path in
+place of the launcher; the rest of ``sim`` uses only the wire and state modules. Tests and
+benchmarks use it to fly many scenarios quickly with the code the processes run; the
+processes over UDP remain the reference (tests/test_inprocess.py compares the two).
+
+Every message is encoded to a MAVLink 2 frame by its sender's own pymavlink ``MAVLink`` object
+(its sysid, compid and sequence number, as each endpoint of a process has) and decoded by the
+receiver with :func:`autopilot.mavlink.link.decode_datagram`, as :class:`MavEndpoint` does; a
+frame that does not decode is an error (:class:`InProcessError`), never dropped. Addresses are
+those of ``FleetPorts()`` (nothing is bound): a core sees the simulator at ``sim_hil``, the
+ground station at ``gcs_output`` and a peer at its ``vessel_peer`` port, and may reply to them.
+
+The clock: ``now`` passed to the cores is a fake monotonic clock equal to simulation time, so
+the wall-clock timeouts of a vessel (failsafes, protocol retries, the ground station's
+heartbeat at 1 Hz) behave as in a real run at real time. Timers fire at step granularity (a
+core's :meth:`~VesselCore.next_timer` is looked at before each step's frames).
+
+Start (t = 0): every core's :meth:`~VesselCore.start`, then the frames of t = 0 (the vessels
+learn where they are), then the ground station's part as the launcher does it: a HEARTBEAT to
+every vessel (then every ``heartbeat_period_s``), the scenario's mission
+(:func:`autopilot.ground.missionfile.scenario_mission` -> ``to_wire``) uploaded to the leader over
+the ground-station link with the mission protocol
+(:class:`autopilot.mavlink.mission_client.MissionUpload`), every vessel armed, the leader AUTO
+and MISSION_START, the followers FOLLOW, each a COMMAND_LONG as
+:meth:`autopilot.ground.station.GroundStation.command` sends it and answered by an ACCEPTED
+COMMAND_ACK (anything else raises :class:`InProcessError`). In a real run the same happens a few
+seconds of simulation time later (the processes start, the fleet steps meanwhile); compare times
+from the leader's "Planning" STATUSTEXT (:attr:`FleetRun.start_s`).
+
+Each step k, at t_k = k * step_s (as :mod:`sim.lockstep`):
+
+1. every core whose timer is due gets :meth:`~VesselCore.handle_timer`, and the ground station
+   its heartbeat if due;
+2. each vessel, in the scenario's order, gets OBSTACLE_DISTANCE then HIL_STATE_QUATERNION at
+   t_k (framed from :mod:`autopilot.mavlink.hil`'s ``*_args`` in one datagram, as the simulator
+   sends them), on ``Link.SIM``; the HIL_ACTUATOR_CONTROLS with the same ``time_usec`` it answers
+   (first, in the same output: the lockstep) are its controls; no answer raises;
+3. the instant's collisions and clearances are checked and its trajectory rows recorded;
+4. everything else the cores sent is delivered, until nobody has anything more to send: peer
+   messages (``To.FLEET``: every other core, one frame; ``PeerId``; a reply to a peer's address)
+   to the receiving cores' ``Link.PEER``, so every vessel hears the others' states of t_k after
+   its own frame of t_k and before t_{k+1} (a link faster than a step; over UDP at ``--speedup
+   max`` a peer's state sometimes comes before the receiver's own frame of the instant, and is
+   then stamped a step early; measured on paper-obstacles: delivered as soon as sent, in the
+   scenario's order, the formation converges 12 s earlier, UDP runs lie between the two;
+   tests/test_inprocess.py has the numbers), ground-station traffic to the ground station (its own
+   receive path: :class:`autopilot.ground.station.GroundStation`, which keeps each vessel's
+   telemetry and reassembles its STATUSTEXTs), heartbeats to the simulator (the trajectory's
+   mode column); a planning job is run at once, synchronously (planning costs no simulation
+   time), and its route (or the exception it raised) handed back with
+   :meth:`~VesselCore.plan_finished`;
+5. the run ends when the leader's mission is complete and it holds (as the ground station sees
+   it: :func:`autopilot.ground.station.mission_complete`), or at the time limit; else the world
+   is integrated to t_{k+1}.
+
+:func:`fly` returns a :class:`FleetRun` (per-vessel tracks, the STATUSTEXT events, collisions,
+separation and clearance extremes, completion, the leader's planned routes) and, given
+``out_dir``, writes what ``fleetpilot run`` writes: ``trajectory.csv`` (:class:`sim.world.TrajectoryWriter`),
+``sim-events.jsonl``, ``sim-summary.json``, ``gcs-events.jsonl`` and ``metrics.json`` (and with
+``plots`` the two pictures) by :func:`autopilot.ground.report.write_report`, plus
+``fleet.log`` (the cores' log lines, ``vessel N: ...``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.ground.launcher import EventRecorder
+from autopilot.ground.missionfile import scenario_mission, to_wire
+from autopilot.ground.report import (
+    GCS_EVENTS_FILE, SIM_EVENTS_FILE, SIM_SUMMARY_FILE, Episode, Track, avoidance_episodes,
+    formation_converged_s, virtual_obstacles, write_report,
+)
+from autopilot.ground.station import VESSEL_COMPID, GcsParams, GroundStation, StatusEvent, mission_complete
+from autopilot.mavlink.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
+from autopilot.mavlink.codec import decode_datagram, frame_of
+from autopilot.mavlink.link import Address
+from autopilot.mavlink.mission_client import UPLOAD_REPLIES, MissionUpload
+from autopilot.mavlink.modes import Mode, mode_name
+from autopilot.ports import FleetPorts
+from autopilot.scenario import Scenario
+from autopilot.vessel.core import CoreOutput, Link, PeerId, PlanJob, To, VesselCore
+from autopilot.vessel.params import params_for_vessel
+from sim.lockstep import SIM_COMPID, SIM_SYSID
+from sim.world import EventLog, TrajectoryWriter, World
+
+#: Where the cores see the other ends of their links (names only: nothing is bound).
+PORTS = FleetPorts()
+SIM_ADDR: Address = (PORTS.host, PORTS.sim_hil)
+GCS_ADDR: Address = (PORTS.host, PORTS.gcs_output)
+FLEET_LOG_FILE = "fleet.log"
+
+
+class InProcessError(Exception):
+    """The in-process fleet cannot go on: a frame that does not decode, a vessel that breaks the
+    lockstep, a destination nobody has, a ground-station step refused or unanswered."""
+
+
+# ------------------------------------------------------------------------------------------------
+# The vessels' persistence, in memory
+# ------------------------------------------------------------------------------------------------
+@dataclass(kw_only=True)
+class MemoryStore:
+    """A vessel's state directory in memory (the core's ``store``): starts with ``params`` as
+    stored PARAM_SET values (how :func:`fly` passes parameter overrides) and no mission."""
+
+    params: dict[str, float] = field(default_factory=dict)
+    mission: list[dict[str, Any]] | None = None
+
+    def load_params(self) -> dict[str, float]:
+        return dict(self.params)
+
+    def save_params(self, overrides: Mapping[str, float]) -> None:
+        self.params = dict(overrides)
+
+    def load_mission(self) -> list[dict[str, Any]] | None:
+        return None if self.mission is None else list(self.mission)
+
+    def save_mission(self, items: list[dict[str, Any]]) -> None:
+        self.mission = list(items)
+
+
+# ------------------------------------------------------------------------------------------------
+# The wire
+# ------------------------------------------------------------------------------------------------
+class _Sender:
+    """One endpoint's encoder: its own sysid, compid and sequence number (MAVLink 2)."""
+
+    def __init__(self, sysid: int, compid: int) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+
+    def frame(self, msg: mavlink.MAVLink_message) -> bytes:
+        """``msg``'s frame with the next sequence number (as MavEndpoint's send does)."""
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return bytes(data)
+
+    def frames_of_args(self, items: list[tuple[type, tuple | list]]) -> bytes:
+        """One datagram of messages given as (class, constructor arguments) (the simulator's)."""
+        frames = []
+        for msgtype, args in items:
+            frames.append(frame_of(self.mav, msgtype, args))
+            self.mav.seq = (self.mav.seq + 1) % 256
+        return b"".join(frames)
+
+
+def _decode(data: bytes, where: str) -> list[mavlink.MAVLink_message]:
+    msgs = decode_datagram(data)
+    if not msgs:
+        raise InProcessError(f"{where}: a datagram that does not decode as MAVLink ({len(data)} bytes)")
+    return msgs
+
+
+@dataclass(frozen=True, slots=True)
+class _Delivery:
+    """A datagram on its way, on ``link``: to a core (``to_sysid``), else to the simulator
+    (``Link.SIM``) or the ground station (``Link.GCS``); ``from_sysid`` None is the ground
+    station; ``source`` the sender's address as the receiver sees it."""
+
+    link: Link
+    to_sysid: int | None
+    from_sysid: int | None
+    data: bytes
+    source: Address
+
+
+# ------------------------------------------------------------------------------------------------
+# The result
+# ------------------------------------------------------------------------------------------------
+def mission_start_s(events: list[Mapping[str, Any]], *, leader: int) -> float | None:
+    """When the leader's mission started, s: the time of its first "Planning" STATUSTEXT among
+    ``events`` (gcs-events.jsonl's dicts). Times of a real run are compared from here (as
+    benchmarks/bench_step.py does): its start depends on how fast the processes came up."""
+    return next((float(e["t_s"]) for e in events
+                 if e["sysid"] == leader and e["text"].startswith("Planning") and e["t_s"] is not None), None)
+
+
+@dataclass(kw_only=True)
+class FleetRun:
+    """What an in-process flight gave: per-vessel tracks (:class:`autopilot.ground.report.Track`,
+    every ``record_interval_s``), the ground station's STATUSTEXT events (``{sysid, t_s,
+    severity, text}`` in arrival order, ``t_s`` the vessel's clock as gcs-events.jsonl has it),
+    the world's collisions and extremes, completion, the leader's planned routes ``(t_s,
+    route_xy_m)``, the cores' log lines, and the metrics when outputs were written."""
+
+    scenario: Scenario
+    tracks: dict[int, Track]
+    events: list[dict[str, Any]]
+    collisions: list
+    min_vessel_separation_m: float
+    min_obstacle_clearance_m: float
+    completed: bool
+    reason: str
+    end_s: float
+    wall_time_s: float
+    routes: list[tuple[float, tuple[tuple[float, float], ...]]] = field(default_factory=list)
+    log_lines: list[str] = field(default_factory=list)
+    #: per vessel, controls stamped with another step's time (a failsafe's neutral ones): dropped
+    wrong_time_controls: dict[int, int] = field(default_factory=dict)
+    metrics: dict[str, Any] | None = None
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.end_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    @property
+    def episodes(self) -> list[Episode]:
+        return avoidance_episodes(self.events, end_s=self.end_s)
+
+    @property
+    def virtual_obstacles(self) -> list[dict[str, Any]]:
+        return virtual_obstacles(self.events)
+
+    @property
+    def converged_s(self) -> float | None:
+        return formation_converged_s(self.tracks, followers=[v.sysid for v in self.scenario.followers],
+                                     tolerance_m=self.scenario.formation.tolerance_m, episodes=self.episodes)
+
+    @property
+    def start_s(self) -> float | None:
+        """When the leader's mission started (:func:`mission_start_s`)."""
+        return mission_start_s(self.events, leader=self.scenario.leader.sysid)
+
+    def final_errors_m(self) -> dict[int, float]:
+        """Each follower's last recorded slot error, m."""
+        return {s: float(t.slot_error_m[-1]) for s, t in self.tracks.items() if s != self.scenario.leader.sysid}
+
+    def texts(self, sysid: int | None = None, prefix: str = "") -> list[tuple[float, str]]:
+        """``(t_s, text)`` of the STATUSTEXTs of ``sysid`` (all vessels: None) starting with ``prefix``."""
+        return [(e["t_s"], e["text"]) for e in self.events
+                if (sysid is None or e["sysid"] == sysid) and e["text"].startswith(prefix)]
+
+    def summary(self) -> str:
+        """One paragraph for people: convergence, avoidance episodes, virtual obstacles, extremes."""
+        eps = ", ".join(f"{e.sysid}: {e.start_s / 60:.1f}-{e.end_s / 60:.1f} min" for e in self.episodes) or "none"
+        vos = ", ".join(f"{v['sysid']}@{v['t_s'] / 60:.1f} min" for v in self.virtual_obstacles) or "none"
+        conv = self.converged_s
+        finals = ", ".join(f"{s}: {e:.1f}" for s, e in self.final_errors_m().items())
+        return (f"{self.scenario.name}: completed={self.completed} ({self.reason}) at {self.end_s / 60:.1f} min; "
+                f"converged {'never' if conv is None else f'{conv / 60:.2f} min'}; final errors m {finals}; "
+                f"avoidance {eps}; virtual obstacles {vos}; collisions {len(self.collisions)}; min separation "
+                f"{self.min_vessel_separation_m:.1f} m; min obstacle clearance {self.min_obstacle_clearance_m:.1f} m; "
+                f"routes planned {len(self.routes)}; {self.realtime_factor:.0f}x real time")
+
+
+# ------------------------------------------------------------------------------------------------
+# The fleet
+# ------------------------------------------------------------------------------------------------
+class InProcessFleet:
+    """The world, one :class:`VesselCore` per vessel and the ground station's part, stepped in
+    lockstep (see the module's docstring). Use :meth:`run` once."""
+
+    def __init__(self, scenario: Scenario, *, params: Mapping[str, float] | None = None,
+                 record_interval_s: float = 1.0, gcs_params: GcsParams = GcsParams()) -> None:
+        params_for_vessel(scenario, overrides=params)  # a bad name or value: ParamError now, not a warning later
+        self.scenario = scenario
+        self.world = World(scenario)
+        self.sysids = self.world.sysids
+        self.leader = scenario.leader.sysid
+        self.followers = tuple(v.sysid for v in scenario.followers)
+        self.cores = {s: VesselCore(scenario=scenario, sysid=s, store=MemoryStore(params=dict(params or {})),
+                                    ground_stations=(GCS_ADDR,)) for s in self.sysids}
+        self.gcs_params = gcs_params
+        #: each vessel's three endpoints' encoders, the simulator's and the ground station's
+        self._senders = {(s, link): _Sender(s, mavlink.MAV_COMP_ID_AUTOPILOT1) for s in self.sysids for link in Link}
+        self._sim = _Sender(SIM_SYSID, SIM_COMPID)
+        self._gcs = _Sender(gcs_params.sysid, gcs_params.compid)
+        self._peer_addrs = {s: (PORTS.host, PORTS.vessel_peer(s)) for s in self.sysids}
+        self._peer_sysid_at = {a: s for s, a in self._peer_addrs.items()}
+        self._gcs_addrs = {s: (PORTS.host, PORTS.vessel_gcs(s)) for s in self.sysids}
+        #: a vessel's simulator link has an ephemeral port: any distinct one will do
+        self._sim_source = {s: (PORTS.host, 40_000 + s) for s in self.sysids}
+        #: controls outside the lockstep (stamped with another step's time), counted and dropped
+        self.wrong_time_controls = {s: 0 for s in self.sysids}
+        self._queue: deque[_Delivery] = deque()
+        self._now = 0.0
+        self._awaited_usec: int | None = None
+        self.modes = {s: "UNKNOWN" for s in self.sysids}
+        self.events: list[dict[str, Any]] = []
+        self.routes: list[tuple[float, tuple[tuple[float, float], ...]]] = []
+        self.log_lines: list[str] = []
+        self._recorder: EventRecorder | None = None
+        self.station = GroundStation(params=gcs_params, vessel_addrs=dict(self._gcs_addrs), tlog_dir=None,
+                                     on_event=self._on_event)
+        #: the ground station's open transaction: (sysid, message types, inbox)
+        self._subscription: tuple[int, frozenset[str], list[mavlink.MAVLink_message]] | None = None
+        self._upload: MissionUpload | None = None
+        self._next_heartbeat_s = 0.0
+        self._record_every_steps = max(1, round(record_interval_s / self.world.step_s))
+        self._rows: dict[int, list[tuple]] = {s: [] for s in self.sysids}
+        self._last_recorded_step = -1
+
+    # -- running ------------------------------------------------------------------------------
+    def run(self, *, duration_s: float | None = None, out_dir: Path | None = None, plots: bool = False) -> FleetRun:
+        """Fly the scenario's mission to its end (or ``duration_s`` of simulation time, default
+        the scenario's time limit); with ``out_dir``, write a run's outputs there."""
+        wall0 = time.perf_counter()
+        limit_s = self.scenario.mission.time_limit_s if duration_s is None else duration_s
+        world = self.world
+        trajectory = sim_events = None
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            trajectory = TrajectoryWriter(out_dir / "trajectory.csv")
+            sim_events = EventLog(out_dir / SIM_EVENTS_FILE)
+            sim_events.write({"kind": "start", "t_s": 0.0, "vessels": list(self.sysids), "in_process": True})
+            self._recorder = EventRecorder(out_dir / GCS_EVENTS_FILE)
+        last_seq = len(self.scenario.mission.waypoints_xy_m)
+        completed, reason = False, ""
+        try:
+            for c in world.initial_collisions():
+                self._collision(c, sim_events)
+            for s, core in self.cores.items():
+                self._route(s, core.start(self._now))
+            self._deliver_all()
+            while True:
+                t_s = world.time_s
+                self._now = t_s
+                self._timers()
+                scans, navs = world.scan_ranges_m(), world.nav_states()
+                self._send_frames(scans, navs)
+                for c in world.check_contacts():
+                    self._collision(c, sim_events)
+                if world.steps % self._record_every_steps == 0:
+                    self._record(navs, trajectory)
+                self._deliver_all()
+                if world.steps == 0:
+                    self._start_mission()
+                if mission_complete(self.station.vessels.get(self.leader), last_seq=last_seq):
+                    completed, reason = True, "mission complete: the leader reached its last waypoint"
+                    break
+                if t_s >= limit_s - 1e-9:
+                    reason = f"time limit: {limit_s:g} s of simulation time passed"
+                    break
+                world.advance()
+            if self._last_recorded_step != world.steps:
+                self._record(world.nav_states(), trajectory)
+        finally:
+            if trajectory is not None:
+                trajectory.close()
+            if self._recorder is not None:
+                self._recorder.close()
+        wall_time_s = time.perf_counter() - wall0
+        result = FleetRun(
+            scenario=self.scenario, tracks=self._tracks(), events=self.events, collisions=list(world.collisions),
+            min_vessel_separation_m=world.min_vessel_separation_m,
+            min_obstacle_clearance_m=world.min_obstacle_clearance_m, completed=completed, reason=reason,
+            end_s=world.time_s, wall_time_s=wall_time_s, routes=self.routes, log_lines=self.log_lines,
+            wrong_time_controls=dict(self.wrong_time_controls))
+        if out_dir is not None:
+            assert sim_events is not None
+            sim_events.write({"kind": "stop", "t_s": round(world.time_s, 6), "by": "end"})
+            sim_events.close()
+            self._write_outputs(out_dir, result, plots=plots)
+        return result
+
+    def _write_outputs(self, out_dir: Path, result: FleetRun, *, plots: bool) -> None:
+        world = self.world
+
+        def finite(v: float) -> float | None:
+            return round(v, 3) if math.isfinite(v) else None
+
+        summary = {
+            "scenario": self.scenario.name, "in_process": True, "steps": world.steps, "step_s": world.step_s,
+            "sim_time_s": round(world.time_s, 6), "wall_time_s": round(result.wall_time_s, 3),
+            "realtime_factor": round(result.realtime_factor, 3), "stopped_by": result.reason,
+            "vessels": list(self.sysids),
+            "counters": {"wrong_time_controls": {str(k): v for k, v in self.wrong_time_controls.items()}},
+            "collisions": [{"sysid": c.sysid, "with": c.with_, "t_s": round(c.t_s, 6)} for c in world.collisions],
+            "min_obstacle_clearance_m": finite(world.min_obstacle_clearance_m),
+            "min_vessel_separation_m": finite(world.min_vessel_separation_m),
+            "record_interval_s": self._record_every_steps * world.step_s,
+        }
+        (out_dir / SIM_SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        (out_dir / FLEET_LOG_FILE).write_text("".join(line + "\n" for line in self.log_lines), encoding="utf-8")
+        result.metrics = write_report(scenario=self.scenario, out_dir=out_dir, completed=result.completed,
+                                      wall_time_s=result.wall_time_s, plots=plots)
+
+    # -- the simulator's side -------------------------------------------------------------------
+    def _send_frames(self, scans: np.ndarray, navs) -> None:
+        """Each vessel's OBSTACLE_DISTANCE and HIL_STATE_QUATERNION of this instant, in one
+        datagram; its answer is taken at once (the lockstep), everything else it sent queued."""
+        world, geo, range_m = self.world, self.world.geo, self.world.sensor.range_m
+        self._awaited_usec = time_usec_of(world.time_s)
+        for i, sysid in enumerate(self.sysids):
+            nav = navs[sysid]
+            data = self._sim.frames_of_args([
+                (mavlink.MAVLink_obstacle_distance_message, obstacle_distance_args(
+                    time_s=nav.time_s, distances_m=scans[i], max_range_m=range_m)),
+                (mavlink.MAVLink_hil_state_quaternion_message, hil_state_args(
+                    time_s=nav.time_s, xy_m=nav.xy_m, heading_rad=nav.heading_rad, vel_xy_mps=nav.vel_xy_mps,
+                    yaw_rate_radps=nav.yaw_rate_radps, water_speed_mps=nav.water_speed_mps, geo=geo)),
+            ])
+            core = self.cores[sysid]
+            for msg in _decode(data, f"simulator to vessel {sysid}"):
+                out = core.receive(Link.SIM, msg, SIM_ADDR, self._now)
+                if msg.get_type() == "HIL_STATE_QUATERNION":
+                    self._take_answer(sysid, out)
+                self._route(sysid, out)
+
+    def _take_answer(self, sysid: int, out: CoreOutput) -> None:
+        """The lockstep: the first thing a vessel sends for a state is its HIL_ACTUATOR_CONTROLS
+        of the same ``time_usec``, to the simulator; they are its controls from now."""
+        first = out.transmits[0] if out.transmits else None
+        if (first is None or first.link is not Link.SIM or first.to is not To.SIMULATOR
+                or first.message.get_type() != "HIL_ACTUATOR_CONTROLS"):
+            raise InProcessError(f"vessel {sysid} did not answer the state of t={self.world.time_s:.1f} s with "
+                                 "HIL_ACTUATOR_CONTROLS first (the lockstep)")
+        [msg] = _decode(self._senders[(sysid, Link.SIM)].frame(first.message), f"vessel {sysid} to the simulator")
+        if msg.time_usec != self._awaited_usec:
+            raise InProcessError(f"vessel {sysid} answered the state of time_usec {self._awaited_usec} with "
+                                 f"controls of time_usec {msg.time_usec}")
+        rudder, throttle = decode_actuators(msg)
+        self.world.set_controls(sysid, rudder=rudder, throttle=throttle)
+        del out.transmits[0]
+
+    def _at_simulator(self, sysid: int, data: bytes) -> None:
+        """What a vessel sends the simulator besides its answers: HEARTBEATs (its mode, for the
+        trajectory), and controls outside the lockstep (a failsafe's neutral ones, stamped with
+        an earlier step's time), which the simulator counts and drops as its lockstep does."""
+        for msg in _decode(data, f"vessel {sysid} to the simulator"):
+            mtype = msg.get_type()
+            if mtype == "HEARTBEAT":
+                if msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
+                    self.modes[sysid] = mode_name(msg.custom_mode)
+            elif mtype == "HIL_ACTUATOR_CONTROLS":
+                self.wrong_time_controls[sysid] += 1
+
+    def _record(self, navs, trajectory: TrajectoryWriter | None) -> None:
+        rows = self.world.trajectory_rows(self.modes, navs)
+        for row in rows:
+            self._rows[row[1]].append(row)
+        if trajectory is not None:
+            trajectory.write(rows)
+        self._last_recorded_step = self.world.steps
+
+    def _collision(self, c, sim_events: EventLog | None) -> None:
+        if sim_events is not None:
+            sim_events.write(c.as_event())
+
+    def _tracks(self) -> dict[int, Track]:
+        tracks = {}
+        for s, rows in self._rows.items():
+            a = np.array([[r[0], r[2], r[3], r[4], r[5], math.nan if r[6] is None else r[6]] for r in rows],
+                         dtype=float).reshape(-1, 6)
+            tracks[s] = Track(sysid=s, t_s=a[:, 0], xy_m=a[:, 1:3], course_deg=a[:, 3], speed_mps=a[:, 4],
+                              slot_error_m=a[:, 5], modes=tuple(r[7] for r in rows))
+        return tracks
+
+    # -- the vessels' outputs -------------------------------------------------------------------
+    def _route(self, sysid: int, out: CoreOutput) -> None:
+        """Queue what a core sent, run its planning jobs, keep its log lines."""
+        for line in out.log_lines:
+            self.log_lines.append(f"vessel {sysid}: {line}")
+        for tx in out.transmits:
+            data = self._senders[(sysid, tx.link)].frame(tx.message)  # a broadcast: encoded once
+            if tx.link is Link.SIM:
+                if tx.to is not To.SIMULATOR and tx.to != SIM_ADDR:
+                    raise InProcessError(f"vessel {sysid}: a simulator-link message to {tx.to!r}")
+                self._queue.append(_Delivery(Link.SIM, None, sysid, data, self._sim_source[sysid]))
+            elif tx.link is Link.GCS:
+                if tx.to is not To.GROUND_STATIONS and tx.to != GCS_ADDR:
+                    raise InProcessError(f"vessel {sysid}: a ground-station message to {tx.to!r}")
+                self._queue.append(_Delivery(Link.GCS, None, sysid, data, self._gcs_addrs[sysid]))
+            else:
+                for to in self._peer_targets(sysid, tx.to):
+                    self._queue.append(_Delivery(Link.PEER, to, sysid, data, self._peer_addrs[sysid]))
+        for job in out.plan_jobs:
+            self._plan(sysid, job)
+
+    def _peer_targets(self, sysid: int, to) -> list[int]:
+        if to is To.FLEET:
+            return [s for s in self.sysids if s != sysid]
+        if isinstance(to, PeerId):
+            if to.sysid not in self.cores:
+                raise InProcessError(f"vessel {sysid}: a peer message to system {to.sysid}, not in the fleet")
+            return [to.sysid]
+        if to in self._peer_sysid_at:
+            return [self._peer_sysid_at[to]]
+        raise InProcessError(f"vessel {sysid}: a peer message to {to!r}, nobody's peer address")
+
+    def _plan(self, sysid: int, job: PlanJob) -> None:
+        """The planning job at once (in a process: a worker thread, while the fleet steps on)."""
+        core = self.cores[sysid]
+        try:
+            route = job.run()
+        except Exception as exc:  # handed back, as the process's worker thread hands it back
+            self._route(sysid, core.plan_finished(job, route=None, error=exc, now=self._now))
+            return
+        if sysid == self.leader:
+            self.routes.append((self.world.time_s, tuple((float(x), float(y)) for x, y in route)))
+        self._route(sysid, core.plan_finished(job, route=route, error=None, now=self._now))
+
+    def _deliver_all(self) -> None:
+        """Deliver until nobody has anything more to send (the mission protocol's round trips
+        included: in-process they take no simulation time)."""
+        queue = self._queue
+        while queue:
+            d = queue.popleft()
+            if d.to_sysid is not None:
+                core = self.cores[d.to_sysid]
+                for msg in _decode(d.data, f"{d.link.value} link to vessel {d.to_sysid}"):
+                    self._route(d.to_sysid, core.receive(d.link, msg, d.source, self._now))
+            elif d.link is Link.SIM:
+                self._at_simulator(d.from_sysid, d.data)
+            else:
+                self._at_ground_station(d.data, d.source)
+
+    def _timers(self) -> None:
+        for s, core in self.cores.items():
+            due = core.next_timer()
+            if due is not None and due <= self._now:
+                self._route(s, core.handle_timer(self._now))
+        if self._upload is not None:
+            due = self._upload.next_timer()
+            if due is not None and due <= self._now:
+                self._gcs_send(self.leader, *self._upload.handle_timer(self._now))
+        if self._now >= self._next_heartbeat_s:
+            self._next_heartbeat_s = self._now + self.gcs_params.heartbeat_period_s
+            self._gcs_heartbeat()
+        self._deliver_all()
+
+    # -- the ground station's side ----------------------------------------------------------------
+    def _at_ground_station(self, data: bytes, source: Address) -> None:
+        for msg in _decode(data, f"{source} to the ground station"):
+            self.station._handle(msg, source)  # its endpoint's receive path: telemetry, STATUSTEXTs
+            sub = self._subscription
+            if sub is not None and msg.get_srcSystem() == sub[0] and msg.get_type() in sub[1]:
+                target = (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
+                if target[0] in (0, self.gcs_params.sysid) and target[1] in (0, self.gcs_params.compid):
+                    sub[2].append(msg)
+
+    def _on_event(self, event: StatusEvent) -> None:
+        self.events.append({"sysid": event.sysid, "t_s": event.time_s, "severity": event.severity_name,
+                            "text": event.text})
+        if self._recorder is not None:
+            self._recorder(event)
+
+    def _gcs_send(self, sysid: int, *msgs: mavlink.MAVLink_message) -> None:
+        for msg in msgs:
+            self._queue.append(_Delivery(Link.GCS, sysid, None, self._gcs.frame(msg), GCS_ADDR))
+
+    def _gcs_heartbeat(self) -> None:
+        """The ground station's HEARTBEAT (MAV_TYPE_GCS) to every vessel, encoded once."""
+        data = self._gcs.frame(mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+        for s in self.sysids:
+            self._queue.append(_Delivery(Link.GCS, s, None, data, GCS_ADDR))
+
+    def _start_mission(self) -> None:
+        """The launcher's start: the mission to the leader, every vessel armed, the leader AUTO
+        and MISSION_START, the followers FOLLOW."""
+        for s in self.sysids:
+            if self.station.vessels.get(s) is None or self.station.vessels[s].lat_deg is None:
+                raise InProcessError(f"vessel {s} reports no heartbeat or position after the frames of t = 0")
+        self._upload_mission()
+        for s in self.sysids:
+            self._command(s, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        self._command(self.leader, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.AUTO)
+        for s in self.followers:
+            self._command(s, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.FOLLOW)
+        self._command(self.leader, mavlink.MAV_CMD_MISSION_START)
+
+    def _upload_mission(self) -> None:
+        p = self.gcs_params
+        items = [to_wire(item) for item in scenario_mission(self.scenario)]
+        upload = self._upload = MissionUpload(items, target_system=self.leader, target_component=VESSEL_COMPID,
+                                              timeout_s=p.mission_timeout_s, retries=p.mission_retries)
+        inbox: list[mavlink.MAVLink_message] = []
+        self._subscription = (self.leader, frozenset(UPLOAD_REPLIES), inbox)
+        try:
+            self._gcs_send(self.leader, *upload.start(self._now))
+            while True:
+                self._deliver_all()
+                if not inbox:
+                    break
+                replies, inbox[:] = list(inbox), []
+                for msg in replies:
+                    self._gcs_send(self.leader, *upload.receive(msg, self._now))
+        finally:
+            self._subscription = None
+        if not upload.done:
+            raise InProcessError(f"vessel {self.leader}: the mission upload stopped unanswered")
+        if upload.error is not None:
+            raise InProcessError(f"vessel {self.leader} refused the mission: {upload.error}")
+        self._upload = None
+
+    def _command(self, sysid: int, command: int, *params: float) -> None:
+        """COMMAND_LONG as the ground station sends it; its COMMAND_ACK must come, ACCEPTED."""
+        values = [float(v) for v in params] + [0.0] * (7 - len(params))
+        inbox: list[mavlink.MAVLink_message] = []
+        self._subscription = (sysid, frozenset({"COMMAND_ACK"}), inbox)
+        try:
+            self._gcs_send(sysid, mavlink.MAVLink_command_long_message(sysid, VESSEL_COMPID, command, 0, *values))
+            self._deliver_all()
+        finally:
+            self._subscription = None
+        name = mavlink.enums["MAV_CMD"][command].name
+        acks = [m for m in inbox if m.command == command]
+        if not acks:
+            raise InProcessError(f"vessel {sysid}: no COMMAND_ACK for {name}")
+        if acks[0].result != mavlink.MAV_RESULT_ACCEPTED:
+            raise InProcessError(f"vessel {sysid} refused {name}: "
+                                 f"{mavlink.enums['MAV_RESULT'][acks[0].result].name}")
+
+
+def fly(scenario: Scenario, *, duration_s: float | None = None, params: Mapping[str, float] | None = None,
+        record_interval_s: float = 1.0, out_dir: Path | None = None, plots: bool = False) -> FleetRun:
+    """Fly the scenario's mission in one process as ``fleetpilot run`` flies it (see the
+    module's docstring) until the leader completes it or ``duration_s`` (default: the scenario's
+    time limit) of simulation time passes. ``params``: parameter values every vessel starts with
+    (as stored PARAM_SETs); ``out_dir``: write the run's outputs there (``plots``: the pictures too)."""
+    fleet = InProcessFleet(scenario, params=params, record_interval_s=record_interval_s)
+    return fleet.run(duration_s=duration_s, out_dir=out_dir, plots=plots)
