@@ -233,3 +233,68 @@ def test_build_mission_checks_sequence():
     items = [MissionItem.from_message(ITEMS[0]), MissionItem.from_message(ITEMS[2])]
     with pytest.raises(MissionRefusal):
         build_mission(items, _chart(), version=1)
+
+
+# ------------------------------------------------------------------------------------------------
+# the client: MissionUpload and upload_items
+# ------------------------------------------------------------------------------------------------
+def _wire_items():
+    from autopilot.mavlink.mission_items import MissionItemInt
+    return [MissionItemInt.from_message(m) for m in ITEMS]
+
+
+def test_the_upload_machine_answers_requests_and_ends_on_the_ack():
+    from autopilot.mavlink.mission_client import MissionUpload
+    up = MissionUpload(_wire_items(), target_system=1, target_component=1, timeout_s=1.5, retries=2)
+    [msg] = up.start(10.0)
+    assert (msg.get_type(), msg.count, up.next_timer()) == ("MISSION_COUNT", 3, 11.5)
+    [msg] = up.receive(mavlink.MAVLink_mission_request_int_message(255, 190, 2, 0), 11.0)
+    assert (msg.get_type(), msg.seq, up.next_timer()) == ("MISSION_ITEM_INT", 2, 12.5)
+    [msg] = up.receive(mavlink.MAVLink_mission_request_message(255, 190, 0, 0), 11.1)
+    assert msg.get_type() == "MISSION_ITEM"  # the legacy request gets the legacy item
+    assert up.receive(mavlink.MAVLink_mission_request_int_message(255, 190, 7, 0), 11.2) == []  # never offered
+    assert up.receive(mavlink.MAVLink_mission_ack_message(255, 190, 0, 1), 11.3) == []  # another mission type
+    assert up.receive(mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ACCEPTED, 0), 11.4) == []
+    assert up.done and up.accepted and up.next_timer() is None
+
+
+def test_the_upload_machine_retries_then_cancels_on_silence():
+    from autopilot.mavlink.mission_client import MissionUpload, TransferTimeout
+    up = MissionUpload(_wire_items(), target_system=1, target_component=1, timeout_s=1.5, retries=2)
+    up.start(0.0)
+    assert up.handle_timer(1.4) == []
+    sent = []
+    while (t := up.next_timer()) is not None:
+        sent += [(t, m.get_type()) for m in up.handle_timer(t)]
+    assert sent == [(1.5, "MISSION_COUNT"), (3.0, "MISSION_COUNT"), (4.5, "MISSION_ACK")]
+    assert isinstance(up.error, TransferTimeout) and up.error.last_type == "MISSION_COUNT"
+
+
+def test_upload_items_runs_the_machine_against_a_server():
+    import asyncio
+
+    from autopilot.mavlink.mission_client import TransferRefused, upload_items
+
+    async def upload(server, items):
+        replies: asyncio.Queue = asyncio.Queue()
+
+        def send(msg):
+            for out in server.handle(msg, GCS, 0.0):
+                if isinstance(out, Reply):
+                    replies.put_nowait(out.message)
+
+        async def receive(timeout_s):
+            async with asyncio.timeout(timeout_s):
+                return await replies.get()
+
+        await upload_items(items, send=send, receive=receive, target_system=1, target_component=1,
+                           timeout_s=0.05, retries=1)
+
+    h = Harness()
+    asyncio.run(upload(h.server, _wire_items()))
+    assert len(h.commits) == 1 and h.server.mission.count == 3
+    from dataclasses import replace
+    on_land = _wire_items()[:1] + [replace(_wire_items()[1], x=item(1, (400.0, 400.0)).x, y=item(1, (400.0, 400.0)).y)]
+    with pytest.raises(TransferRefused) as refused:
+        asyncio.run(upload(Harness().server, on_land))
+    assert refused.value.result == mavlink.MAV_MISSION_INVALID_PARAM5_X

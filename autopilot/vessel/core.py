@@ -198,7 +198,7 @@ class VesselCore:
             if service is not None:
                 service.handle_timer(out, now)
         if not self.failsafes.sim_live(now):
-            self.telemetry.send_due(out, clock="wall", time_s=self.vessel_time_s(now), now=now)
+            self.telemetry.send_due(out, clock="wall", clock_s=now, time_s=self.vessel_time_s(now), now=now)
         nxt = self._next_sim_heartbeat_s
         if nxt is not None and now >= nxt:
             self._next_sim_heartbeat_s = nxt + SIM_HEARTBEAT_PERIOD_S if now - nxt < SIM_HEARTBEAT_PERIOD_S \
@@ -216,7 +216,7 @@ class VesselCore:
         # wall-clock telemetry: once the simulator is silent, on the schedule (restarted on the switch)
         dead_s = self.failsafes.sim_dead_at_s()
         schedule = self.telemetry.schedule
-        times.append(dead_s if schedule.clock != "wall" else max(dead_s, self._boot_s + schedule.next_due_s()))
+        times.append(dead_s if schedule.clock != "wall" else max(dead_s, schedule.next_due_s()))
         return max(self._boot_s, min(t for t in times if t is not None))
 
     def plan_finished(self, job: PlanJob, *, route: list[tuple[float, float]] | None,
@@ -296,7 +296,7 @@ class VesselCore:
                                                        throttle=step.throttle, armed=self.helm.armed), To.SIMULATOR)
         self.failsafes.state_received(out, time_usec=time_usec, now=now)
         self.handle_helm_events(out, step.events, now)
-        self.telemetry.send_due(out, clock="sim", time_s=nav.time_s, now=now)
+        self.telemetry.send_due(out, clock="sim", clock_s=nav.time_s, time_s=nav.time_s, now=now)
         self.telemetry.send_peer_state(out, nav)
 
     def _on_gcs(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> None:

@@ -175,10 +175,11 @@ class Telemetry:
         return None
 
     # -- schedules -------------------------------------------------------------------------------
-    def send_due(self, out: CoreOutput, *, clock: str, time_s: float, now: float) -> None:
-        """The streams due at ``time_s`` of ``clock`` ("sim" or "wall") to every ground station."""
+    def send_due(self, out: CoreOutput, *, clock: str, clock_s: float, time_s: float, now: float) -> None:
+        """The streams due at ``clock_s`` of ``clock`` ("sim": simulation time, "wall": the
+        host's ``now``) to every ground station, stamped with the vessel's clock ``time_s``."""
         self.schedule.use_clock(clock)
-        for name in self.schedule.due(time_s):
+        for name in self.schedule.due(clock_s):
             msg = self.message(name, time_s=time_s, now=now)
             if msg is not None:
                 out.send(Link.GCS, msg, To.GROUND_STATIONS)
