@@ -1,6 +1,6 @@
-"""The improved APF of paper sec. IV: eq. 25, 27, 30 against their analytic values, the local
-minimum of figure 8 with and without the virtual obstacle, the avoidance state machine of
-figure 10, the sensor sectors, peers."""
+"""The improved APF of paper sec. IV (autopilot.formation.apf, avoidance, obstacles): eq. 25, 27,
+30 against their analytic values, the local minimum of figure 8 with and without the virtual
+obstacle, the avoidance state machine of figure 10, the sensor sectors, peers."""
 
 from __future__ import annotations
 
@@ -14,25 +14,20 @@ from hypothesis import strategies as st
 
 from autopilot.formation.apf import (
     ApfParams,
-    AvoidanceEntered,
-    AvoidanceLeft,
-    AvoidanceState,
     PeerRepulsionParams,
-    VirtualObstacleAdded,
     apf_forces,
     attraction_force,
-    chart_points_within,
     force_to_velocity_mps,
     is_local_minimum,
-    nearest_per_cluster,
     peer_repulsion,
     place_virtual_obstacle,
     repulsion_force,
     resultant_force,
-    sectors_to_points,
-    step_avoidance,
     virtual_repulsion_force,
 )
+from autopilot.formation.avoidance import AvoidanceState, step_avoidance
+from autopilot.formation.events import AvoidanceEntered, AvoidanceLeft, VirtualObstacleAdded
+from autopilot.formation.obstacles import chart_points_within, nearest_per_cluster, sectors_to_points
 from autopilot.navigation.chart import Chart
 from autopilot.geo import GeoOrigin
 
@@ -369,15 +364,15 @@ def test_sectors_of_a_round_obstacle_reduce_to_its_nearest_point():
 @settings(max_examples=40, deadline=None)
 @given(st.integers(min_value=2, max_value=60), st.integers(min_value=0, max_value=2**31 - 1))
 def test_small_sets_cluster_as_the_kd_tree_does(n, seed):
-    import autopilot.formation.apf as avoidance
+    import autopilot.formation.obstacles as obstacles
 
     pts = np.random.default_rng(seed).uniform(0.0, 300.0, (n, 2))
-    small = avoidance.cluster_labels(pts, link_m=30.0) if n <= avoidance._SMALL_CLUSTER_N else None
-    saved, avoidance._SMALL_CLUSTER_N = avoidance._SMALL_CLUSTER_N, 0
+    small = obstacles.cluster_labels(pts, link_m=30.0) if n <= obstacles._SMALL_CLUSTER_N else None
+    saved, obstacles._SMALL_CLUSTER_N = obstacles._SMALL_CLUSTER_N, 0
     try:
-        tree = avoidance.cluster_labels(pts, link_m=30.0)
+        tree = obstacles.cluster_labels(pts, link_m=30.0)
     finally:
-        avoidance._SMALL_CLUSTER_N = saved
+        obstacles._SMALL_CLUSTER_N = saved
     if small is not None:  # the same partition, whatever the numbering
         np.testing.assert_array_equal(small[:, None] == small[None, :], tree[:, None] == tree[None, :])
 

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike
 
 from autopilot.formation.events import FormationChoice, FormationSource
 from autopilot.formation.slots import slot_offset_xy_m, slot_velocity_xy_mps
+from autopilot.formation.vectors import as_points, as_xy, require_positive
 # TODO(issue 10): tests/test_follow.py (being rewritten by another engineer) imports the slot
 # geometry from here; remove this line when it imports from autopilot.formation.slots.
 from autopilot.formation.slots import v_slots_fwd_stbd_m  # noqa: F401
@@ -88,8 +89,8 @@ class FormationGains:
     still_below_mps: float = 0.05
 
     def __post_init__(self) -> None:
-        _check_positive("consensus_gain_per_s", self.consensus_gain_per_s)
-        _check_positive("max_speed_mps", self.max_speed_mps)
+        require_positive("consensus_gain_per_s", self.consensus_gain_per_s)
+        require_positive("max_speed_mps", self.max_speed_mps)
         if not (math.isfinite(self.still_below_mps) and 0.0 <= self.still_below_mps < self.max_speed_mps):
             raise ValueError(
                 f"still_below_mps must be in [0, max_speed_mps = {self.max_speed_mps:g}), got {self.still_below_mps!r}"
@@ -108,27 +109,6 @@ FORMATION_PARAM_NAMES: Mapping[str, str] = MappingProxyType({
     "consensus_gain_per_s": "FORM_K",
     "max_speed_mps": "FORM_SPD_MAX",
 })
-
-
-def _check_positive(name: str, value: float) -> None:
-    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-
-
-def _xy(value: ArrayLike, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    # element-wise math.isfinite: a tenth of np.all(np.isfinite(...))'s cost on two numbers
-    if arr.shape != (2,) or not (math.isfinite(arr[0]) and math.isfinite(arr[1])):
-        raise ValueError(f"{name} must be a finite (east, north) pair, got {value!r}")
-    return arr
-
-
-def _xy_rows(value: ArrayLike, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    arr = arr.reshape(-1, 2) if arr.size else np.zeros((0, 2))
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} must hold finite (east, north) pairs, got {value!r}")
-    return arr
 
 
 def saturate_velocity_mps(v_xy_mps: ArrayLike, max_speed_mps: float) -> np.ndarray:
@@ -171,18 +151,18 @@ def consensus_velocity_mps(
     fed forward so that the same error dynamics hold with time-varying offsets (Ren 2007);
     left at zero, the errors lag by about ``|eta_i'| / k`` while the leader turns.
     """
-    x_i = _xy(own_xy_m, "own_xy_m")
-    eta_i = _xy(own_slot_xy_m, "own_slot_xy_m")
-    x_j = _xy_rows(neighbours_xy_m, "neighbours_xy_m")
-    eta_j = _xy_rows(neighbours_slot_xy_m, "neighbours_slot_xy_m")
+    x_i = as_xy(own_xy_m, "own_xy_m")
+    eta_i = as_xy(own_slot_xy_m, "own_slot_xy_m")
+    x_j = as_points(neighbours_xy_m, "neighbours_xy_m")
+    eta_j = as_points(neighbours_slot_xy_m, "neighbours_slot_xy_m")
     if len(x_j) == 0:
         raise ValueError("consensus needs at least one neighbour (see choose_formation_source)")
     if x_j.shape != eta_j.shape:
         raise ValueError(f"{len(x_j)} neighbour positions but {len(eta_j)} neighbour slots")
-    _check_positive("gain_per_s", gain_per_s)
-    _check_positive("max_speed_mps", max_speed_mps)
-    v_leader = _xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
-    eta_rate = _xy(own_slot_velocity_xy_mps, "own_slot_velocity_xy_mps")
+    require_positive("gain_per_s", gain_per_s)
+    require_positive("max_speed_mps", max_speed_mps)
+    v_leader = as_xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
+    eta_rate = as_xy(own_slot_velocity_xy_mps, "own_slot_velocity_xy_mps")
     error_sum = ((x_i - eta_i) - (x_j - eta_j)).sum(axis=0)
     return saturate_velocity_mps(v_leader + eta_rate - gain_per_s * error_sum, max_speed_mps)
 
@@ -221,7 +201,7 @@ def velocity_to_setpoints(
     speed controllers from a commanded velocity (east, north), m/s. The course is clockwise
     from north in [-pi, pi). Below ``still_below_mps`` the direction is meaningless, so the
     course is ``fallback_course_rad`` (e.g. the present heading) and the speed the one asked."""
-    v = _xy(v_cmd_xy_mps, "v_cmd_xy_mps")
+    v = as_xy(v_cmd_xy_mps, "v_cmd_xy_mps")
     speed = float(np.hypot(v[0], v[1]))
     if speed < still_below_mps:
         return wrap_pi(fallback_course_rad), speed
@@ -268,8 +248,8 @@ def propagate_along_route(
     N >= 1) at ``speed_mps``: its last position is projected onto the route, moved on by
     ``speed * elapsed`` along it, and the velocity is along the leg reached. At the route's
     end it stops there (velocity zero)."""
-    p = _xy(last_xy_m, "last_xy_m")
-    route = _xy_rows(route_xy_m, "route_xy_m")
+    p = as_xy(last_xy_m, "last_xy_m")
+    route = as_points(route_xy_m, "route_xy_m")
     if len(route) == 0:
         raise ValueError("route_xy_m needs at least one point")
     if not (math.isfinite(elapsed_s) and elapsed_s >= 0.0 and math.isfinite(speed_mps) and speed_mps >= 0.0):
@@ -401,10 +381,10 @@ def simulate_consensus(
     starts with ``leader_velocity_xy_mps`` and keeps its speed, its course turning at
     ``leader_turn_rate_radps`` (0: a straight line); the slots rotate with its course, and their
     rate is fed forward when ``feed_forward_slot_rate``."""
-    v0 = _xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
+    v0 = as_xy(leader_velocity_xy_mps, "leader_velocity_xy_mps")
     speed_mps, course_rad = float(np.hypot(v0[0], v0[1])), course_of(v0[0], v0[1])
-    x = {s: _xy(p, f"followers_xy_m[{s}]").copy() for s, p in followers_xy_m.items()}
-    x_leader = _xy(leader_xy_m, "leader_xy_m").copy()
+    x = {s: as_xy(p, f"followers_xy_m[{s}]").copy() for s, p in followers_xy_m.items()}
+    x_leader = as_xy(leader_xy_m, "leader_xy_m").copy()
     n = int(round(duration_s / step_s)) + 1
     t = np.arange(n) * step_s
     errors = {s: np.empty(n) for s in x}

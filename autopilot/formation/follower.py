@@ -18,7 +18,7 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
    course, and its rate eta_i' (:func:`autopilot.formation.slots.slot_velocity_xy_mps`).
 4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
    ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
-5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.apf.step_avoidance`) with the slot as
+5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.avoidance.step_avoidance`) with the slot as
    goal and ``v_L + eta_i'`` as the goal's velocity, over what the lookout shows: while it
    avoids, its command replaces the consensus one.
 6. **Peers** (:func:`autopilot.formation.apf.peer_repulsion`): the fresh peers, dead-reckoned to
@@ -39,7 +39,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.formation.apf import ApfParams, AvoidanceState, PeerRepulsionParams, peer_repulsion, step_avoidance
+from autopilot.formation.apf import ApfParams, PeerRepulsionParams, peer_repulsion
+from autopilot.formation.avoidance import AvoidanceState, step_avoidance
 from autopilot.formation.consensus import (
     FormationGains, TurnRateEstimate, choose_formation_source, consensus_velocity_mps, course_over_ground_rad,
     propagate_along_route, saturate_velocity_mps, slot_tracking_velocity_mps, velocity_to_setpoints,

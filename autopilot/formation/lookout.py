@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.formation.apf import chart_points_within, cluster_labels, nearest_per_cluster, sectors_to_points
+from autopilot.formation.obstacles import chart_points_within, cluster_labels, nearest_per_cluster, sectors_to_points
 from autopilot.navigation.chart import Chart
 from autopilot.state import SectorScan
 
