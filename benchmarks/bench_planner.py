@@ -49,6 +49,7 @@ from scipy.sparse import csgraph
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from autopilot.navigation import planner  # noqa: E402
+from autopilot.navigation.route_reduction import reduce_route  # noqa: E402
 from autopilot.navigation.chart import Chart  # noqa: E402
 
 WORLD_M = 10_000.0
@@ -242,7 +243,7 @@ def first_pass_comparison(chart: Chart, repeats: int) -> str:
     edt_route = planner.plan_route(chart, start_xy_m=START_XY_M, goal_xy_m=GOAL_XY_M)
     # the same leg on the skfmm.distance speed map (the planner's own steps 3-4 and reduction)
     dense_uv = planner._plan_leg_uv(chart, w_skfmm, START_XY_M, GOAL_XY_M, "goal")
-    wps = planner._to_xy(chart, planner._reduce(chart, dense_uv))
+    wps = planner._to_xy(chart, reduce_route(chart, dense_uv))
     wps[0], wps[-1] = START_XY_M, GOAL_XY_M
     dense = planner._to_xy(chart, dense_uv)
     gap = _max_gap_m(edt_route.dense_xy_m, dense)

@@ -16,6 +16,7 @@ from scipy import ndimage
 from autopilot.navigation import planner
 from autopilot.navigation.chart import Chart
 from autopilot.navigation.planner import NoRouteError, PlanInputError, plan_mission_route, plan_route
+from autopilot.navigation.route_reduction import REDUCTION_TOLERANCE_CELLS, segment_on_water
 
 ISLANDS_PNG = Path(__file__).resolve().parent.parent / "missions" / "charts" / "paper-islands.png"
 
@@ -192,7 +193,7 @@ def test_a_one_cell_corridor_is_followed_along_its_centre():
         # half a cell either side; the waypoint shortcuts at the corridor's mouths may give up
         # the reduction's tolerance
         assert dense_clearance_m(chart, route.dense_xy_m).min() == pytest.approx(5.0)
-        assert 5.0 - planner.REDUCTION_TOLERANCE_CELLS * 10.0 <= route.min_clearance_m <= 5.0
+        assert 5.0 - REDUCTION_TOLERANCE_CELLS * 10.0 <= route.min_clearance_m <= 5.0
         assert_clear_of_land(chart, route)
 
 
@@ -217,7 +218,7 @@ def test_reduction_keeps_the_dense_clearance_and_shortens(island_chart):
     for method in ("fmm", "fms"):
         route = plan_route(island_chart, start_xy_m=start, goal_xy_m=goal, method=method)
         dense_min = dense_clearance_m(island_chart, route.dense_xy_m, spacing_cells=0.25).min()
-        tolerance = (planner.REDUCTION_TOLERANCE_CELLS + 0.5) * island_chart.cell_m  # + EDT-vs-square error
+        tolerance = (REDUCTION_TOLERANCE_CELLS + 0.5) * island_chart.cell_m  # + EDT-vs-square error
         assert route.min_clearance_m >= dense_min - tolerance
         assert route.length_m <= planner.polyline_length_m(route.dense_xy_m)
         assert len(route.waypoints_xy_m) <= len(route.dense_xy_m) / 10
@@ -354,7 +355,7 @@ def test_clearance_near_matches_chart_clearance():
 def test_segment_on_water_is_exact_at_corners():
     land = np.zeros((4, 4), dtype=bool)
     land[1, 1] = True  # the square u, v in [0.5, 1.5]
-    on_water = planner._segment_on_water
+    on_water = segment_on_water
     assert not on_water(land, np.array([0.0, 0.0]), np.array([2.0, 2.0]))  # through the land cell
     assert not on_water(land, np.array([-0.5, 2.5]), np.array([2.5, -0.5]))  # through its corner point
     assert on_water(land, np.array([0.0, 2.0]), np.array([3.0, 2.0]))  # a row of water above it

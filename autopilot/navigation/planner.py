@@ -31,7 +31,7 @@ Inside, the planner works in grid units ``u = (x - x0) / c - 1/2``, ``v = (y - y
 its centre at ``(u, v) = (ix, iy)``; the marching passes run with ``dx = 1`` and ``T`` is in
 cells of free-water travel (multiply by ``c`` for metres, i.e. seconds at a top speed of 1 m/s).
 
-The descent follows ``-grad T`` of the bilinear interpolant of ``T`` between cell centres, in
+The descent (:mod:`autopilot.navigation.descent`) follows ``-grad T`` of the bilinear interpolant of ``T`` between cell centres, in
 steps of half a cell, and stays inside the *safe region*: the squares between four reached
 water cell centres and the segments between two 4-adjacent ones. Every point of that region is
 at least half a cell from land, so the dense path never steps into land. Where the gradient step
@@ -41,7 +41,8 @@ marched cell has a 4-neighbour of smaller ``T``: fast marching freezes cells in 
 ``T``), so the descent ends at the goal from every start that water connects to it, in a
 bounded number of steps.
 
-The dense path is then reduced (Douglas-Peucker on clearance rather than on deviation): a
+The dense path is then reduced (:mod:`autopilot.navigation.route_reduction`; Douglas-Peucker on
+clearance rather than on deviation): a
 shortcut between two dense points is kept if it crosses no land cell and its clearance stays at
 least the least clearance of the dense stretch it replaces, less ``REDUCTION_TOLERANCE_CELLS``.
 
@@ -56,9 +57,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import skfmm
-from scipy import ndimage
 
 from autopilot.navigation.chart import Chart
+from autopilot.navigation.descent import descend
+from autopilot.navigation.route_reduction import CLEARANCE_SAMPLE_CELLS, reduce_route, segment_on_water
 
 METHODS = ("fms", "fmm", "direct")
 
@@ -73,13 +75,6 @@ DEFAULT_SAFETY_DISTANCE_M = 300.0
 W_FLOOR = 1e-6
 #: Gradient-descent step, cells.
 DESCENT_STEP_CELLS = 0.5
-#: A descent step is taken only if T falls by at least this fraction of its length (free water
-#: falls by the full length or more, since |grad T| = 1 / W >= 1): this bounds the step count.
-MIN_DECREASE_FRACTION = 0.1
-#: A waypoint shortcut may lose at most this much clearance against the dense path, cells.
-REDUCTION_TOLERANCE_CELLS = 0.1
-#: Spacing of the clearance samples along a segment, cells.
-CLEARANCE_SAMPLE_CELLS = 0.25
 
 _SQRT2 = math.sqrt(2.0)
 
@@ -171,13 +166,13 @@ def plan_mission_route(
         name = f"waypoint {k + 1}" if len(goals) > 1 else "goal"
         if method == "direct":
             leg_dense_uv = np.array([_to_uv(chart, leg_start), _to_uv(chart, goal)])
-            if not _segment_on_water(chart.land, leg_dense_uv[0], leg_dense_uv[1]):
+            if not segment_on_water(chart.land, leg_dense_uv[0], leg_dense_uv[1]):
                 raise NoRouteError(f"the straight leg to {name} {_fmt(goal)} crosses land; "
                                    "use the fms (or fmm) planner")
             leg_wps_uv = leg_dense_uv
         else:
             leg_dense_uv = _plan_leg_uv(chart, speed, leg_start, goal, name)
-            leg_wps_uv = _reduce(chart, leg_dense_uv)
+            leg_wps_uv = reduce_route(chart, leg_dense_uv)
         for out, uv in ((wps, leg_wps_uv), (dense, leg_dense_uv)):
             xy = _to_xy(chart, uv)
             xy[-1] = goal  # exactly the mission point (the grid round trip loses the last bits)
@@ -420,264 +415,4 @@ def _plan_leg_uv(chart: Chart, speed: np.ndarray, start, goal, name: str) -> np.
     t_cells, valid = _march(speed, goal_cell)
     if not valid[start_cell]:
         raise NoRouteError(f"water does not connect the {name} {_fmt(goal)} to the start {_fmt(start)}")
-    return _descend(t_cells, valid, start_uv, goal_uv, DESCENT_STEP_CELLS)
-
-
-def _descend(t_cells: np.ndarray, valid: np.ndarray, start_uv, goal_uv, step: float) -> np.ndarray:
-    """Gradient descent of ``T`` (sec. II.B step 4) from ``start_uv`` to ``goal_uv``, grid units.
-
-    Moves in the safe region only (module docstring): a point is either a reached water cell
-    centre or lies in a closed *open quad*, the square between four reached cell centres. Each
-    move is one of
-      1. a step of ``step`` cells along ``-grad T`` of the bilinear interpolant of the quad
-         (sub-cell accuracy), kept if it ends in an open quad reachable without leaving open
-         quads and lowers T by at least ``MIN_DECREASE_FRACTION * step``;
-      2. else the same step along one axis only (sliding along the region's edge);
-      3. else a discrete step to the lowest-T cell centre among the corners of the open quads
-         holding the point and, at a centre, its reached 4-neighbours.
-    T falls along the path (strictly between two visits of a centre), so no centre is visited
-    twice and the step count is bounded; exceeding the bound would be a bug and raises.
-    Returns the dense path (N x 2), first the start, last the goal.
-    """
-    ny, nx = t_cells.shape
-    tv = memoryview(np.ascontiguousarray(t_cells, dtype=np.float64).reshape(-1))
-    ok = memoryview(np.ascontiguousarray(valid, dtype=bool).reshape(-1))
-    gu_goal, gv_goal = float(goal_uv[0]), float(goal_uv[1])
-    gi, gj = int(math.floor(gu_goal + 0.5)), int(math.floor(gv_goal + 0.5))
-    floor = math.floor
-
-    def quad_open(i: int, j: int) -> bool:
-        if i < 0 or j < 0 or i >= nx - 1 or j >= ny - 1:
-            return False
-        k = j * nx + i
-        return ok[k] and ok[k + 1] and ok[k + nx] and ok[k + nx + 1]
-
-    def bilinear(i: int, j: int, fu: float, fv: float) -> float:
-        k = j * nx + i
-        t00, t10, t01, t11 = tv[k], tv[k + 1], tv[k + nx], tv[k + nx + 1]
-        return (t00 * (1.0 - fu) + t10 * fu) * (1.0 - fv) + (t01 * (1.0 - fu) + t11 * fu) * fv
-
-    def quads_holding(u: float, v: float) -> list[tuple[int, int]]:
-        i0, j0 = floor(u), floor(v)
-        cands = [(i0, j0)]
-        if u == i0:
-            cands.append((i0 - 1, j0))
-        if v == j0:
-            cands.append((i0, j0 - 1))
-            if u == i0:
-                cands.append((i0 - 1, j0 - 1))
-        return [q for q in cands if quad_open(*q)]
-
-    def value_if_reachable(i: int, j: int, qu: float, qv: float) -> float | None:
-        """T at q if q lies in an open quad and the segment from quad (i, j) to it stays in
-        open quads (same, 4-adjacent, or diagonal with both side quads open)."""
-        qi, qj = floor(qu), floor(qv)
-        di, dj = qi - i, qj - j
-        if di < -1 or di > 1 or dj < -1 or dj > 1 or not quad_open(qi, qj):
-            return None
-        if di and dj and not (quad_open(i + di, j) and quad_open(i, j + dj)):
-            return None
-        return bilinear(qi, qj, qu - qi, qv - qj)
-
-    def value_at(u: float, v: float) -> float:
-        quads = quads_holding(u, v)
-        if quads:
-            i, j = quads[0]
-            return bilinear(i, j, u - i, v - j)
-        return tv[int(v) * nx + int(u)]  # a cell centre
-
-    def goal_in_quad_of(u: float, v: float) -> bool:
-        """True if an open quad holding the point holds the goal too (the last segment stays in it)."""
-        return any(i <= gu_goal <= i + 1 and j <= gv_goal <= j + 1 for i, j in quads_holding(u, v))
-
-    def general_move(u: float, v: float, t_here: float) -> tuple[float, float, float] | None:
-        """Moves 1-3 from any point of the safe region: (T, u, v) of the next point."""
-        quads = quads_holding(u, v)
-        best = None  # (T, u, v)
-        grad = None
-        for i, j in quads:  # 1. gradient step
-            fu, fv = u - i, v - j
-            k = j * nx + i
-            t00, t10, t01, t11 = tv[k], tv[k + 1], tv[k + nx], tv[k + nx + 1]
-            gu = (1.0 - fv) * (t10 - t00) + fv * (t11 - t01)
-            gv = (1.0 - fu) * (t01 - t00) + fu * (t11 - t10)
-            gn = math.hypot(gu, gv)
-            if gn == 0.0:
-                continue
-            if grad is None:
-                grad = (i, j, gu, gv)
-            qu, qv = u - step * gu / gn, v - step * gv / gn
-            tq = value_if_reachable(i, j, qu, qv)
-            if tq is not None and tq <= t_here - min_drop and (best is None or tq < best[0]):
-                best = (tq, qu, qv)
-        if best is None and grad is not None:  # 2. slide along one axis
-            i, j, gu, gv = grad
-            axes = ((-math.copysign(step, gu), 0.0), (0.0, -math.copysign(step, gv)))
-            for du, dv in (axes if abs(gu) >= abs(gv) else axes[::-1]):
-                tq = value_if_reachable(i, j, u + du, v + dv)
-                if tq is not None and tq <= t_here - min_drop:
-                    return (tq, u + du, v + dv)
-        if best is None:  # 3. discrete steepest descent between cell centres
-            at_centre = u == floor(u) and v == floor(v)
-            targets = [(i + a, j + b) for i, j in quads for a in (0, 1) for b in (0, 1)]
-            if at_centre:
-                ci, cj = int(u), int(v)
-                targets += [(ci + a, cj + b) for a, b in ((1, 0), (-1, 0), (0, 1), (0, -1))
-                            if 0 <= ci + a < nx and 0 <= cj + b < ny and ok[(cj + b) * nx + ci + a]]
-            for ti, tj in targets:
-                tq = tv[tj * nx + ti]
-                if (tq < t_here or (tq == t_here and not at_centre)) and (best is None or tq < best[0]):
-                    best = (tq, float(ti), float(tj))
-        return best
-
-    us, vs = [float(start_uv[0])], [float(start_uv[1])]
-    u, v = us[0], vs[0]
-    if not quads_holding(u, v):  # the start lies outside the safe region: go to its cell centre
-        u, v = float(floor(u + 0.5)), float(floor(v + 0.5))
-        us.append(u)
-        vs.append(v)
-    t_here = value_at(u, v)
-    min_drop = MIN_DECREASE_FRACTION * step
-    max_moves = int(10.0 * max(t_here, 1.0) / (MIN_DECREASE_FRACTION * step)) + nx * ny + 10
-    qi_cached = qj_cached = -1
-    t00 = t10 = t01 = t11 = 0.0
-    for _ in range(max_moves):
-        if abs(u - gu_goal) <= 0.5 and abs(v - gv_goal) <= 0.5:
-            break  # in the goal's cell: the last segment stays in that square
-        i, j = floor(u), floor(v)
-        fu, fv = u - i, v - j
-        if fu > 0.0 and fv > 0.0:
-            # fast path: inside one open quad (the only one holding the point); its corner
-            # values stay cached while the path crosses it
-            if i <= gu_goal <= i + 1 and j <= gv_goal <= j + 1:
-                break
-            if i != qi_cached or j != qj_cached:
-                qi_cached, qj_cached = i, j
-                k = j * nx + i
-                t00, t10, t01, t11 = tv[k], tv[k + 1], tv[k + nx], tv[k + nx + 1]
-            gu = (1.0 - fv) * (t10 - t00) + fv * (t11 - t01)
-            gv = (1.0 - fu) * (t01 - t00) + fu * (t11 - t10)
-            gn = math.hypot(gu, gv)
-            if gn > 0.0:
-                qu, qv = u - step * gu / gn, v - step * gv / gn
-                qu_f, qv_f = qu - i, qv - j
-                if 0.0 <= qu_f < 1.0 and 0.0 <= qv_f < 1.0:
-                    tq = (t00 * (1.0 - qu_f) + t10 * qu_f) * (1.0 - qv_f) + (t01 * (1.0 - qu_f) + t11 * qu_f) * qv_f
-                else:
-                    tq = value_if_reachable(i, j, qu, qv)
-                if tq is not None and tq <= t_here - min_drop:
-                    t_here, u, v = tq, qu, qv
-                    us.append(u)
-                    vs.append(v)
-                    continue
-        elif goal_in_quad_of(u, v):
-            break
-        best = general_move(u, v, t_here)
-        if best is None:
-            raise RuntimeError(f"gradient descent stuck at grid ({u:.3f}, {v:.3f}) with T = {t_here:.4g}")
-        t_here, u, v = best
-        us.append(u)
-        vs.append(v)
-    else:
-        raise RuntimeError(f"gradient descent did not reach the goal in {max_moves} moves")
-    us.append(gu_goal)
-    vs.append(gv_goal)
-    return np.column_stack((us, vs))
-
-
-# ------------------------------------------------------------------------------------------------
-# Waypoint reduction
-# ------------------------------------------------------------------------------------------------
-def _bilinear_field(field: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear interpolation of a cell-centre field ``[iy, ix]`` at grid points (N x 2), the
-    border values held beyond the outermost cell centres."""
-    return ndimage.map_coordinates(field, (uv[:, 1], uv[:, 0]), order=1, mode="nearest", prefilter=False)
-
-
-def _segment_on_water(land: np.ndarray, a_uv: np.ndarray, b_uv: np.ndarray) -> bool:
-    """True if the segment a-b (grid units) passes through water cells only and touches no land
-    cell, not even at a corner. Exact: every cell the segment enters is looked at."""
-    ny, nx = land.shape
-    a = np.asarray(a_uv, dtype=float) + 0.5  # cell edges at integers, cell index = floor
-    d = np.asarray(b_uv, dtype=float) + 0.5 - a
-    crossings = [np.array([0.0, 1.0])]
-    for axis in (0, 1):
-        if d[axis] != 0.0:
-            lo, hi = sorted((a[axis], a[axis] + d[axis]))
-            lines = np.arange(math.floor(lo) + 1, math.ceil(hi))
-            crossings.append((lines - a[axis]) / d[axis])
-    t = np.sort(np.concatenate(crossings))
-    t = t[np.concatenate(([True], np.diff(t) > 1e-12))]
-    mids = a + (0.5 * (t[:-1] + t[1:]))[:, None] * d
-    ix, iy = np.floor(mids[:, 0]).astype(np.intp), np.floor(mids[:, 1]).astype(np.intp)
-    if ix.min() < 0 or iy.min() < 0 or ix.max() >= nx or iy.max() >= ny or land[iy, ix].any():
-        return False
-    # a pass exactly through a lattice point touches the four cells around it
-    pts = a + t[:, None] * d
-    at_corner = (np.abs(pts - np.round(pts)) < 1e-9).all(axis=1)
-    for cx, cy in np.round(pts[at_corner]).astype(np.intp):
-        block = land[max(cy - 1, 0):cy + 1, max(cx - 1, 0):cx + 1]
-        if block.any():
-            return False
-    return True
-
-
-def _clear_by_bound(dist_m: np.ndarray, samples_uv: np.ndarray, cell_m: float) -> bool:
-    """True if samples at most ``CLEARANCE_SAMPLE_CELLS`` apart prove their segment clear of land:
-    a sample's clearance is at least the EDT of its cell less sqrt(2) cells, and clearance is
-    1-Lipschitz, so a lower bound above half the spacing everywhere leaves no gap."""
-    ny, nx = dist_m.shape
-    ix = np.clip(np.floor(samples_uv[:, 0] + 0.5).astype(np.intp), 0, nx - 1)
-    iy = np.clip(np.floor(samples_uv[:, 1] + 0.5).astype(np.intp), 0, ny - 1)
-    return float(dist_m[iy, ix].min()) - _SQRT2 * cell_m > 0.5 * CLEARANCE_SAMPLE_CELLS * cell_m
-
-
-def _chord_samples(a: np.ndarray, chord: np.ndarray, length: float, spacing: float) -> np.ndarray:
-    """Points from ``a`` to ``a + chord`` (grid units), both ends included, at most ``spacing`` apart."""
-    n = max(2, math.ceil(length / spacing) + 1)
-    return a + (np.arange(n) / (n - 1))[:, None] * chord
-
-
-def _reduce(chart: Chart, dense_uv: np.ndarray) -> np.ndarray:
-    """The dense path's waypoints (grid units): Douglas-Peucker where a shortcut i -> j is kept if
-    it crosses no land and its clearance, sampled every ``CLEARANCE_SAMPLE_CELLS`` cells, stays
-    >= the least clearance of dense points i..j minus ``REDUCTION_TOLERANCE_CELLS``; otherwise the
-    stretch is split at its point farthest from the shortcut. Clearance here is the bilinear
-    interpolant of the EDT less half a cell (close to ``Chart.clearance_m``, and cheap); a
-    shortcut is first screened on samples two cells apart, which rejects most at little cost."""
-    n = len(dense_uv)
-    if n <= 2:
-        return dense_uv
-    if not chart.land.any():
-        return dense_uv[[0, -1]]
-    dist_m = chart.distance_to_land_m
-    tol_m = REDUCTION_TOLERANCE_CELLS * chart.cell_m
-    clear_m = _bilinear_field(dist_m, dense_uv)  # + c/2 on both sides of every comparison
-    keep = np.zeros(n, dtype=bool)
-    keep[[0, -1]] = True
-    stack = [(0, n - 1)]
-    while stack:
-        i, j = stack.pop()
-        if j - i <= 1:
-            continue
-        a, b = dense_uv[i], dense_uv[j]
-        chord = b - a
-        length = math.hypot(chord[0], chord[1])
-        threshold = clear_m[i:j + 1].min() - tol_m
-        accepted = False
-        if _bilinear_field(dist_m, _chord_samples(a, chord, length, 2.0)).min() >= threshold:
-            fine = _chord_samples(a, chord, length, CLEARANCE_SAMPLE_CELLS)
-            accepted = _bilinear_field(dist_m, fine).min() >= threshold and (
-                _clear_by_bound(dist_m, fine, chart.cell_m) or _segment_on_water(chart.land, a, b))
-        if accepted:
-            continue
-        inner = dense_uv[i + 1:j] - a
-        if length > 0.0:
-            dev = np.abs(inner[:, 0] * chord[1] - inner[:, 1] * chord[0]) / length
-        else:
-            dev = np.hypot(inner[:, 0], inner[:, 1])
-        k = i + 1 + int(np.argmax(dev)) if dev.max() > 0.0 else (i + j) // 2
-        keep[k] = True
-        stack.append((i, k))
-        stack.append((k, j))
-    return dense_uv[keep]
+    return descend(t_cells, valid, start_uv, goal_uv, DESCENT_STEP_CELLS)
