@@ -23,11 +23,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.ground.bridge import (
-    BridgeParams, CommandError, JsonlTail, Outbox, Publication, ShoreCommand, Topics, bridge_command,
-    collision_event, command_plan, parse_command, parse_mqtt_url, reconnect_delay_s,
-    state_payload, statustext_event,
-)
+from autopilot.ground.bridge import BridgeParams, bridge_command, parse_mqtt_url
+from autopilot.ground.mqtt_sessions import reconnect_delay_s
+from autopilot.ground.mqtt_topics import Topics, state_payload, statustext_event
+from autopilot.ground.outbox import Outbox, Publication
+from autopilot.ground.shore_commands import CommandError, ShoreCommand, command_plan, parse_command
+from autopilot.ground.sim_events import JsonlTail, collision_event
 from autopilot.formation.slots import formation_slots_fwd_stbd_m, slot_offset_xy_m
 from autopilot.ground.vessel_telemetry import VesselTelemetry
 from autopilot.geo import GeoOrigin
@@ -497,7 +498,7 @@ def test_hold_and_start_are_forwarded_with_retries_and_acked_then_sigterm_reads_
             await shore.wait_for(f"state of vessel {sysid}", lambda r, s=sysid: r.topic == t.state(s))
         await shore.publish(t.cmd, json.dumps({"id": "h-1", "cmd": "hold", "sysid": 2}))
         assert await shore.ack("h-1") == {"id": "h-1", "ok": True, "result": "MAV_RESULT_ACCEPTED", "error": None}
-        # the first attempt went unanswered: sent again with confirmation 1 (REFERENCE.md, "Commands")
+        # the first attempt went unanswered: sent again with confirmation 1 (MAVLink's command protocol)
         assert [(c, conf, p[:2]) for c, conf, p in fleet[2].commands] == [
             (mavlink.MAV_CMD_DO_SET_MODE, 0, (1.0, 4.0)), (mavlink.MAV_CMD_DO_SET_MODE, 1, (1.0, 4.0))]
         await shore.wait_for("vessel 2 in HOLD", lambda r: r.topic == t.state(2) and r.json()["mode"] == "HOLD")

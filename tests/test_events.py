@@ -10,7 +10,7 @@ from autopilot.formation.events import (
     AvoidanceEntered, AvoidanceLeft, EventKind, FormationChoice, FormationSource, MarkedObstacle,
     VirtualObstacleAdded, statustext,
 )
-from autopilot.ground.bridge import EVENT_KINDS, statustext_event
+from autopilot.ground.mqtt_topics import EVENT_KINDS, statustext_event
 from autopilot.ground.report import parse_event_text
 
 CASES = [

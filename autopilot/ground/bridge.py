@@ -6,18 +6,18 @@ commands back in, never in the way of an autopilot.
 QGroundControl or ``fleetpilot gcs`` as 255): with a scenario it talks to each vessel's own GCS
 port, ``127.0.0.1:FleetPorts(port_base).vessel_gcs(sysid)``, heartbeating there at 1 Hz so the
 vessel streams its telemetry back (ArduPilot style); without one it listens on ``--connect``
-like any ground station. The *MQTT side* is aiomqtt (imported only here, inside functions: the
-rest of fleetpilot never needs a broker). Between them: an :class:`Outbox` (bounded, drop
+like any ground station. The *MQTT side* is aiomqtt (:mod:`autopilot.ground.mqtt_sessions`, which
+alone imports it: the rest of fleetpilot never needs a broker). Between them: an :class:`autopilot.ground.outbox.Outbox` (bounded, drop
 oldest, drops counted), a table of vessel statuses and a bounded command inbox. The MAVLink
 side never awaits the broker; the MQTT side reconnects on its own with exponential backoff and
-full jitter (:func:`reconnect_delay_s`).
+full jitter (:func:`autopilot.ground.mqtt_sessions.reconnect_delay_s`).
 
 **Topics** (``<fleet>`` is ``--fleet``, else the scenario's ``name``, else ``fleet``):
 
 - ``fleetpilot/<fleet>/vessel/<sysid>/state``, QoS 0, every ``state_period_s`` (2 Hz) while the
   vessel is online, the latest values (not every GLOBAL_POSITION_INT): JSON ``{t_s, lat_deg,
   lon_deg, x_m, y_m, course_deg, speed_mps, mode, armed, slot_error_m}`` — see
-  :func:`state_payload`;
+  :func:`autopilot.ground.mqtt_topics.state_payload`;
 - ``fleetpilot/<fleet>/vessel/<sysid>/status``, QoS 1, retained: ``online`` / ``offline``
   (offline before the first heartbeat, after ``vessel_lost_s`` without one, when the bridge
   stops, and when the bridge dies: see below);
@@ -26,10 +26,10 @@ full jitter (:func:`reconnect_delay_s`).
   events_dropped_total, text}`` after the first drop (what a bounded queue lost while the broker
   was away or slow; each report is also a ``bridge_dropped`` event);
 - ``fleetpilot/<fleet>/events``, QoS 1: JSON ``{t_s, sysid, kind, text}`` (+ fields per kind),
-  kinds :data:`EVENT_KINDS`;
+  kinds :data:`autopilot.ground.mqtt_topics.EVENT_KINDS`;
 - ``fleetpilot/<fleet>/cmd`` (subscribed, QoS 1): JSON ``{"id": any, "cmd": "hold"|"start",
   "sysid": N}``, answered on ``fleetpilot/<fleet>/cmd/ack`` (QoS 1) with JSON ``{id, ok,
-  result, error}`` — see :func:`parse_command` and :func:`command_plan`.
+  result, error}`` — see :func:`autopilot.ground.shore_commands.parse_command` and :func:`autopilot.ground.shore_commands.command_plan`.
 
 **The last will, per vessel.** MQTT gives one will per connection, and a status must read
 ``offline`` when the bridge dies however it dies. So every status topic has its own
@@ -47,53 +47,39 @@ bridge itself is wall-clock (monotonic) seconds.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import math
-import os
-import random
 import sys
 import time
 import urllib.parse
-from collections import deque
-from collections.abc import Awaitable, Callable, Collection, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.formation.slots import formation_slots_fwd_stbd_m
-from autopilot.formation.events import EventKind
 from autopilot.ground.errors import GcsError, Refused
+from autopilot.ground.mqtt_sessions import MqttSessions
+from autopilot.ground.mqtt_topics import (
+    OFFLINE, ONLINE, Topics, ack_payload, event_payload, state_payload, statustext_event, to_json,
+)
+from autopilot.ground.outbox import Outbox, Publication
 from autopilot.ground.progress import slot_error_m
+from autopilot.ground.shore_commands import CommandError, ShoreCommand, command_plan, parse_command
+from autopilot.ground.sim_events import JsonlTail, collision_event
 from autopilot.ground.station import GcsParams, GroundStation
 from autopilot.ground.vessel_telemetry import SLOT_ERROR_VALUE_NAME, StatusEvent, VesselTelemetry
-from autopilot.geo import GeoOrigin
 from autopilot.mavlink.link import Address, parse_udp_url
-from autopilot.mavlink.modes import Mode, mode_name
 from autopilot.ports import FleetPorts
-from autopilot.ground.report import parse_event_text
 from autopilot.scenario import Scenario
-
-if TYPE_CHECKING:
-    import aiomqtt
 
 LOG = logging.getLogger("fleetpilot.bridge")
 
-TOPIC_ROOT = "fleetpilot"
 DEFAULT_FLEET = "fleet"
 DEFAULT_MQTT_PORT = 1883
-ONLINE = "online"
-OFFLINE = "offline"
-
-EVENT_KINDS = ("mission_accepted", "waypoint_reached", "avoidance_entered", "avoidance_left",
-               "virtual_obstacle", "failsafe", "collision", "statustext", "bridge_dropped")
-COMMANDS = ("hold", "start")
-_COMMAND_KEYS = frozenset({"id", "cmd", "sysid"})
-#: The formation events published under their own kind (its value); the rest are "statustext".
-_FORMATION_KINDS = frozenset({EventKind.AVOIDANCE_ENTERED, EventKind.AVOIDANCE_LEFT, EventKind.VIRTUAL_OBSTACLE})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -109,7 +95,7 @@ class BridgeParams:
     state_period_s: float = 0.5
     #: our own HEARTBEAT to the vessels (1 Hz by convention)
     heartbeat_period_s: float = 1.0
-    #: a vessel reads offline after this long without its heartbeat (4-5 missed, REFERENCE.md)
+    #: a vessel reads offline after this long without its heartbeat (4-5 missed, as MAVSDK's heartbeat watchdog)
     vessel_lost_s: float = 5.0
     #: bound of the state queue while the broker is away or slow (drop oldest), messages
     state_queue_max: int = 600
@@ -128,7 +114,7 @@ class BridgeParams:
     shutdown_timeout_s: float = 3.0
     #: how often the loops look at their inputs (new queue items, stop, the sim-events file), s
     poll_s: float = 0.25
-    #: shore command retries (REFERENCE.md "Commands": about 0.5 s apart, 3 retries)
+    #: shore command retries (MAVLink's command protocol as MAVSDK runs it: about 0.5 s apart, 3 retries)
     command_timeout_s: float = 0.5
     command_retries: int = 3
 
@@ -208,307 +194,6 @@ def bridge_command(*, mqtt_url: str, scenario_path: Path | str | None = None, po
 
 
 # ------------------------------------------------------------------------------------------------
-# Topics and payloads (pure)
-# ------------------------------------------------------------------------------------------------
-@dataclass(frozen=True, kw_only=True)
-class Topics:
-    """The fleet's MQTT topics."""
-
-    fleet: str
-
-    @property
-    def prefix(self) -> str:
-        return f"{TOPIC_ROOT}/{self.fleet}"
-
-    def state(self, sysid: int) -> str:
-        return f"{self.prefix}/vessel/{sysid}/state"
-
-    def status(self, sysid: int) -> str:
-        return f"{self.prefix}/vessel/{sysid}/status"
-
-    @property
-    def bridge_status(self) -> str:
-        return f"{self.prefix}/bridge/status"
-
-    @property
-    def bridge_dropped(self) -> str:
-        return f"{self.prefix}/bridge/dropped"
-
-    @property
-    def events(self) -> str:
-        return f"{self.prefix}/events"
-
-    @property
-    def cmd(self) -> str:
-        return f"{self.prefix}/cmd"
-
-    @property
-    def cmd_ack(self) -> str:
-        return f"{self.prefix}/cmd/ack"
-
-
-def to_json(obj: Mapping[str, Any]) -> bytes:
-    """Compact JSON; a non-finite float is ``null`` (JSON has no NaN)."""
-    def clean(v: Any) -> Any:
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, Mapping):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        return v
-    return json.dumps(clean(obj), separators=(",", ":"), allow_nan=False).encode()
-
-
-def state_payload(*, telemetry: VesselTelemetry, origin: GeoOrigin | None,
-                  slot_error_m: float | None) -> dict[str, Any]:
-    """The ``state`` JSON of one vessel. ``t_s`` simulation time (s); ``lat_deg``/``lon_deg``
-    WGS84; ``x_m``/``y_m`` local frame (x east, y north, m, from the scenario's ``world.origin``;
-    null without a scenario); ``course_deg`` over ground (the heading when nearly stopped: the
-    ground station's ``course_rad``), clockwise from north in [0, 360);
-    ``speed_mps`` over ground; ``mode`` Rover's name of ``custom_mode``; ``armed``;
-    ``slot_error_m`` distance to the formation slot (null when unknown)."""
-    v = telemetry
-    x_m = y_m = None
-    if origin is not None and v.lat_deg is not None and v.lon_deg is not None:
-        x_m, y_m = (round(c, 2) for c in origin.to_local_m(v.lat_deg, v.lon_deg))
-    return {
-        "t_s": None if v.time_s is None else round(v.time_s, 3),
-        "lat_deg": None if v.lat_deg is None else round(v.lat_deg, 7),
-        "lon_deg": None if v.lon_deg is None else round(v.lon_deg, 7),
-        "x_m": x_m,
-        "y_m": y_m,
-        "course_deg": None if v.course_rad is None else round(math.degrees(v.course_rad) % 360.0, 2),
-        "speed_mps": None if v.speed_mps is None else round(v.speed_mps, 3),
-        "mode": mode_name(v.custom_mode),
-        "armed": v.armed,
-        "slot_error_m": None if slot_error_m is None or not math.isfinite(slot_error_m) else round(slot_error_m, 2),
-    }
-
-
-def event_payload(*, t_s: float | None, sysid: int | None, kind: str, text: str, **extra: Any) -> dict[str, Any]:
-    """An ``events`` JSON: ``t_s`` simulation time (s; null when unknown, e.g. the bridge's own
-    events), ``sysid`` the vessel (null for the bridge), ``kind`` one of :data:`EVENT_KINDS`."""
-    assert kind in EVENT_KINDS, kind
-    return {"t_s": None if t_s is None else round(t_s, 3), "sysid": sysid, "kind": kind, "text": text, **extra}
-
-
-def statustext_event(text: str) -> tuple[str, dict[str, Any]]:
-    """The event kind of a vessel's STATUSTEXT, and extra fields: formation events through
-    :func:`autopilot.ground.report.parse_event_text` (``AVOID enter``/``AVOID leave``/``VOBST x= y=``
-    and the older human texts; a virtual obstacle adds ``xy_m``), ``Mission accepted...`` (the
-    vessel's mission server), any text containing "failsafe" (any case), else ``statustext``."""
-    formation = parse_event_text(text)
-    if formation is not None and formation.kind in _FORMATION_KINDS:
-        extra: dict[str, Any] = {}
-        if formation.xy_m is not None:
-            extra["xy_m"] = list(formation.xy_m)
-        return formation.kind.value, extra
-    lowered = text.strip().lower()
-    if lowered.startswith("mission accepted"):
-        return "mission_accepted", {}
-    if "failsafe" in lowered:
-        return "failsafe", {}
-    return "statustext", {}
-
-
-def collision_event(line: Mapping[str, Any]) -> dict[str, Any] | None:
-    """The ``collision`` event of a sim-events.jsonl line ``{"kind": "collision", "sysid",
-    "with", "t_s"}``, or None for a line of another kind; raises ValueError on a malformed
-    collision line."""
-    if line.get("kind") != "collision":
-        return None
-    sysid, with_, t_s = line.get("sysid"), line.get("with"), line.get("t_s")
-    if isinstance(sysid, bool) or not isinstance(sysid, int) or not isinstance(with_, str) \
-            or isinstance(t_s, bool) or not isinstance(t_s, (int, float)):
-        raise ValueError(f"a collision line needs integer sysid, string with and number t_s: {dict(line)}")
-    return event_payload(t_s=float(t_s), sysid=sysid, kind="collision", text=f"collision with {with_}",
-                         **{"with": with_})
-
-
-def reconnect_delay_s(attempt: int, *, min_s: float, max_s: float, rng: random.Random) -> float:
-    """Exponential backoff with full jitter (M. Brooker, "Exponential Backoff And Jitter", AWS
-    Architecture Blog, 2015): uniform in [0, min(max_s, min_s * 2**attempt)], seconds;
-    ``attempt`` counts the failures since the last good connection, from 0."""
-    ceiling_s = min(max_s, min_s * 2.0 ** min(attempt, 60))
-    return rng.uniform(0.0, ceiling_s)
-
-
-# ------------------------------------------------------------------------------------------------
-# Shore commands (pure)
-# ------------------------------------------------------------------------------------------------
-class CommandError(ValueError):
-    """A shore command that cannot be carried out; ``str()`` says what is wrong; ``command_id``
-    is the command's ``id`` if one could be read."""
-
-    def __init__(self, problem: str, *, command_id: Any = None) -> None:
-        super().__init__(problem)
-        self.command_id = command_id
-
-
-@dataclass(frozen=True, kw_only=True)
-class ShoreCommand:
-    """A valid command from ``fleetpilot/<fleet>/cmd``; ``id`` is echoed in the ack."""
-
-    id: Any
-    cmd: str
-    sysid: int
-
-
-def parse_command(payload: bytes, *, sysids: Collection[int]) -> ShoreCommand:
-    """Read ``{"id": any, "cmd": "hold"|"start", "sysid": N}``; ``sysids`` are the fleet's
-    vessels. Raises :class:`CommandError` naming the problem (not JSON, not an object, an
-    unknown key, a missing or unknown ``cmd``, a missing, non-integer or unknown ``sysid``)."""
-    try:
-        data = json.loads(payload.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CommandError(f"not JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise CommandError(f"must be a JSON object {{\"id\", \"cmd\", \"sysid\"}}, got {type(data).__name__}")
-    command_id = data.get("id")
-    unknown = sorted(set(data) - _COMMAND_KEYS)
-    if unknown:
-        raise CommandError(f"unknown key {unknown[0]!r} (known: cmd, id, sysid)", command_id=command_id)
-    cmd = data.get("cmd")
-    if cmd is None:
-        raise CommandError("missing \"cmd\" (one of: hold, start)", command_id=command_id)
-    if not isinstance(cmd, str) or cmd not in COMMANDS:
-        raise CommandError(f"unknown cmd {cmd!r} (one of: hold, start)", command_id=command_id)
-    sysid = data.get("sysid")
-    if sysid is None:
-        raise CommandError("missing \"sysid\" (the target vessel)", command_id=command_id)
-    if isinstance(sysid, bool) or not isinstance(sysid, int):
-        raise CommandError(f"sysid must be an integer, got {json.dumps(sysid)}", command_id=command_id)
-    if sysid not in sysids:
-        known = ", ".join(map(str, sorted(sysids))) or "none yet"
-        raise CommandError(f"sysid {sysid} is not a vessel of this fleet (known: {known})", command_id=command_id)
-    return ShoreCommand(id=command_id, cmd=cmd, sysid=sysid)
-
-
-def command_plan(command: ShoreCommand, *, leader_sysid: int | None) -> tuple[tuple[int, tuple[float, ...]], ...]:
-    """The COMMAND_LONGs (command, params) that carry out a shore command, in order. ``hold``:
-    DO_SET_MODE HOLD. ``start``: the leader (or any vessel when the leader is unknown, i.e.
-    without a scenario) DO_SET_MODE AUTO then MISSION_START, as MAVSDK's ``start_mission``
-    does; a follower DO_SET_MODE FOLLOW. DO_SET_MODE's param1 1 is MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    param2 Rover's ``custom_mode``."""
-    custom = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-    if command.cmd == "hold":
-        return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(Mode.HOLD))),)
-    if leader_sysid is None or command.sysid == leader_sysid:
-        return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(Mode.AUTO))), (mavlink.MAV_CMD_MISSION_START, ()))
-    return ((mavlink.MAV_CMD_DO_SET_MODE, (custom, float(Mode.FOLLOW))),)
-
-
-def ack_payload(*, command_id: Any, ok: bool, result: str | None, error: str | None) -> dict[str, Any]:
-    """The ``cmd/ack`` JSON: ``result`` the final MAV_RESULT name (null without an answer)."""
-    return {"id": command_id, "ok": ok, "result": result, "error": error}
-
-
-# ------------------------------------------------------------------------------------------------
-# Between the two sides
-# ------------------------------------------------------------------------------------------------
-@dataclass(frozen=True, kw_only=True)
-class Publication:
-    topic: str
-    payload: bytes
-    qos: int = 0
-    retain: bool = False
-
-
-@dataclass(kw_only=True)
-class Outbox:
-    """The bounded queues from the MAVLink side to the MQTT side. ``put_*`` never waits: when
-    a queue is full its oldest message is dropped and counted. Events (and acks) are sent
-    before states."""
-
-    state_max: int
-    event_max: int
-    dropped_state: int = 0
-    dropped_events: int = 0
-    _state: deque[Publication] = field(default_factory=deque)
-    _events: deque[Publication] = field(default_factory=deque)
-    ready: asyncio.Event = field(default_factory=asyncio.Event)
-
-    def put_state(self, pub: Publication) -> None:
-        if len(self._state) >= self.state_max:
-            self._state.popleft()
-            self.dropped_state += 1
-        self._state.append(pub)
-        self.ready.set()
-
-    def put_event(self, pub: Publication) -> None:
-        if len(self._events) >= self.event_max:
-            self._events.popleft()
-            self.dropped_events += 1
-        self._events.append(pub)
-        self.ready.set()
-
-    def peek(self) -> Publication | None:
-        """The next message to send (it stays queued until :meth:`done`)."""
-        if self._events:
-            return self._events[0]
-        return self._state[0] if self._state else None
-
-    def done(self, pub: Publication) -> None:
-        """``pub`` (from :meth:`peek`) reached the broker: remove it if it is still queued."""
-        for queue in (self._events, self._state):
-            if queue and queue[0] is pub:
-                queue.popleft()
-                return
-
-    def __len__(self) -> int:
-        return len(self._state) + len(self._events)
-
-
-def dropped_text(*, state: int, events: int, why: str) -> str:
-    parts = [f"{state} state message{'s' if state != 1 else ''}"] if state else []
-    if events:
-        parts.append(f"{events} event{'s' if events != 1 else ''}")
-    return f"dropped {' and '.join(parts)} while the broker was {why}"
-
-
-class JsonlTail:
-    """Reads the complete new lines of a growing JSON-lines file (the simulator's
-    sim-events.jsonl). A missing file is no lines yet; a file that shrank is read again from
-    the start; a line that is not a JSON object is logged and skipped."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._offset = 0
-        self._partial = b""
-        self.bad_lines = 0
-
-    def read_new(self) -> list[dict[str, Any]]:
-        try:
-            size = self.path.stat().st_size
-            if size < self._offset:
-                self._offset, self._partial = 0, b""
-            if size == self._offset:
-                return []
-            with open(self.path, "rb") as f:
-                f.seek(self._offset)
-                data = f.read(size - self._offset)
-        except FileNotFoundError:
-            return []
-        self._offset += len(data)
-        *lines, self._partial = (self._partial + data).split(b"\n")
-        out = []
-        for raw in lines:
-            if not raw.strip():
-                continue
-            try:
-                obj = json.loads(raw)
-                if not isinstance(obj, dict):
-                    raise ValueError("not a JSON object")
-            except ValueError as exc:
-                self.bad_lines += 1
-                LOG.warning("%s: skipped a line that is not a JSON object (%s): %r", self.path, exc, raw[:80])
-                continue
-            out.append(obj)
-        return out
-
-
-# ------------------------------------------------------------------------------------------------
 # The bridge
 # ------------------------------------------------------------------------------------------------
 class _ObservedStation(GroundStation):
@@ -532,16 +217,6 @@ class _SlotReport:
     monotonic_s: float
 
 
-async def _wait_for(event: asyncio.Event, timeout_s: float) -> bool:
-    """Wait for ``event`` at most ``timeout_s``; True if it is set."""
-    try:
-        async with asyncio.timeout(timeout_s):
-            await event.wait()
-        return True
-    except TimeoutError:
-        return event.is_set()
-
-
 class Bridge:
     """One bridge process; :meth:`run` until ``stop`` is set."""
 
@@ -557,9 +232,9 @@ class Bridge:
         self._slot_reports: dict[int, _SlotReport] = {}
         self._command_locks: dict[int, asyncio.Lock] = {}
         self._stopping = asyncio.Event()
-        self._rng = random.Random()
-        #: (state, events) dropped and reported since the bridge started
-        self._dropped_totals = (0, 0)
+        self.mqtt = MqttSessions(host=setup.mqtt_host, port=setup.mqtt_port, params=params, topics=self.topics,
+                                 outbox=self.outbox, statuses=self.statuses, inbox=self._inbox,
+                                 stopping=self._stopping, ack=self._ack)
         scenario = setup.scenario
         self._vessel_addrs: dict[int, Address] = {}
         self._slots: dict[int, tuple[float, float]] = {}
@@ -604,7 +279,7 @@ class Bridge:
                 if self.setup.sim_events_path is not None:
                     mavlink_side.append(tg.create_task(self._sim_events_loop(self.setup.sim_events_path),
                                                        name="sim-events"))
-                mqtt_side = tg.create_task(self._mqtt_side(), name="mqtt")
+                mqtt_side = tg.create_task(self.mqtt.run(), name="mqtt")
                 await stop.wait()  # the process's lifetime: until SIGINT/SIGTERM
                 LOG.info("stopping: publishing offline statuses")
                 for task in mavlink_side:  # nothing new comes in; what is queued is still sent
@@ -753,145 +428,6 @@ class Bridge:
                 if event is not None:
                     self._event(event)
             await asyncio.sleep(self.params.poll_s)
-
-    # -- MQTT side ------------------------------------------------------------------------------
-    async def _mqtt_side(self) -> None:
-        """The bridge session, and one presence session per vessel as vessels become known;
-        returns when every session has finished after ``stop``."""
-        async with asyncio.TaskGroup() as tg:
-            tg.create_task(self._session(role="bridge", will_topic=self.topics.bridge_status,
-                                         work=self._bridge_work), name="mqtt-bridge")
-            started: set[int] = set()
-            while not self._stopping.is_set():
-                for sysid in list(self.statuses):
-                    if sysid not in started:
-                        started.add(sysid)
-                        tg.create_task(self._session(
-                            role=f"vessel-{sysid}", will_topic=self.topics.status(sysid),
-                            work=lambda client, sysid=sysid: self._presence_work(client, sysid)),
-                            name=f"mqtt-vessel-{sysid}")
-                await _wait_for(self._stopping, self.params.poll_s)
-
-    async def _session(self, *, role: str, will_topic: str,
-                       work: Callable[["aiomqtt.Client"], Awaitable[None]]) -> None:
-        """One MQTT connection whose will is ``will_topic`` = offline (retained): connect, run
-        ``work`` until stop, publish ``offline`` and disconnect cleanly; after a failure or a lost
-        connection, wait :func:`reconnect_delay_s` and connect again."""
-        import aiomqtt
-
-        p = self.params
-        identifier = f"fleetpilot-bridge-{self.topics.fleet}-{os.getpid()}-{role}"
-        attempt = 0
-        while not self._stopping.is_set():
-            client = aiomqtt.Client(self.setup.mqtt_host, self.setup.mqtt_port, identifier=identifier,
-                                    will=aiomqtt.Will(will_topic, OFFLINE, qos=1, retain=True),
-                                    keepalive=p.mqtt_keepalive_s, timeout=p.mqtt_timeout_s)
-            try:
-                async with client:
-                    if role == "bridge":
-                        LOG.info("connected to the broker %s:%d%s", self.setup.mqtt_host, self.setup.mqtt_port,
-                                 f" after {attempt} failed attempt(s)" if attempt else "")
-                    attempt = 0
-                    await work(client)
-                    await client.publish(will_topic, OFFLINE, qos=1, retain=True, timeout=p.mqtt_timeout_s)
-                return
-            except* aiomqtt.MqttError as group:
-                reason = "; ".join(str(e) for e in group.exceptions)
-            delay_s = reconnect_delay_s(attempt, min_s=p.reconnect_min_s, max_s=p.reconnect_max_s, rng=self._rng)
-            if attempt == 0 or delay_s >= 1.0:
-                # one voice for the broker: the presence sessions fail and retry alike, quietly
-                level = logging.WARNING if role == "bridge" else logging.DEBUG
-                LOG.log(level, "%s: broker %s:%d unavailable (%s); retrying in %.1f s", role,
-                        self.setup.mqtt_host, self.setup.mqtt_port, reason, delay_s)
-            attempt += 1
-            await _wait_for(self._stopping, delay_s)
-
-    async def _bridge_work(self, client: "aiomqtt.Client") -> None:
-        """The bridge session: ``bridge/status`` online, subscribe to commands, then send the
-        outbox (events first) and report what was dropped, until stop; then flush."""
-        p = self.params
-        await client.publish(self.topics.bridge_status, ONLINE, qos=1, retain=True, timeout=p.mqtt_timeout_s)
-        await client.subscribe(self.topics.cmd, qos=1, timeout=p.mqtt_timeout_s)
-        async with asyncio.TaskGroup() as tg:
-            receiver = tg.create_task(self._receive_commands(client), name="mqtt-commands")
-            why = "away"
-            while True:
-                await self._report_dropped(client, why=why)
-                why = "slow"
-                pub = self.outbox.peek()
-                if pub is None:
-                    if self._stopping.is_set():
-                        break
-                    self.outbox.ready.clear()
-                    await _wait_for(self.outbox.ready, p.poll_s)
-                    continue
-                await client.publish(pub.topic, pub.payload, qos=pub.qos, retain=pub.retain, timeout=p.mqtt_timeout_s)
-                self.outbox.done(pub)
-            receiver.cancel()
-
-    async def _report_dropped(self, client: "aiomqtt.Client", *, why: str) -> None:
-        state, events = self.outbox.dropped_state, self.outbox.dropped_events
-        if not (state or events):
-            return
-        text = dropped_text(state=state, events=events, why=why)
-        LOG.warning(text)
-        payload = event_payload(t_s=None, sysid=None, kind="bridge_dropped", text=text,
-                                state_dropped=state, events_dropped=events)
-        await client.publish(self.topics.events, to_json(payload), qos=1, timeout=self.params.mqtt_timeout_s)
-        self.outbox.dropped_state -= state
-        self.outbox.dropped_events -= events
-        self._dropped_totals = (self._dropped_totals[0] + state, self._dropped_totals[1] + events)
-        totals = {"state_dropped_total": self._dropped_totals[0], "events_dropped_total": self._dropped_totals[1],
-                  "text": text}
-        await client.publish(self.topics.bridge_dropped, to_json(totals), qos=1, retain=True,
-                             timeout=self.params.mqtt_timeout_s)
-
-    async def _receive_commands(self, client: "aiomqtt.Client") -> None:
-        async for message in client.messages:
-            if not message.topic.matches(self.topics.cmd):
-                continue
-            payload = message.payload
-            raw = bytes(payload) if isinstance(payload, (bytes, bytearray)) else str(payload or "").encode()
-            if message.retain:
-                self._ack(command_id=_id_of(raw), ok=False, result=None,
-                          error="a retained command is ignored: publish commands without the retain flag")
-                continue
-            try:
-                self._inbox.put_nowait(raw)
-            except asyncio.QueueFull:
-                self._ack(command_id=_id_of(raw), ok=False, result=None,
-                          error=f"the bridge is busy ({self.params.command_queue_max} commands waiting)")
-
-    async def _presence_work(self, client: "aiomqtt.Client", sysid: int) -> None:
-        """A presence session: publish the vessel's status (retained) whenever it changes, and
-        notice at once when the broker goes away (so that it is published again after)."""
-        async with asyncio.TaskGroup() as tg:
-            watcher = tg.create_task(_until_disconnected(client), name=f"mqtt-watch-{sysid}")
-            published = None
-            while not self._stopping.is_set():
-                status = self.statuses.get(sysid, OFFLINE)
-                if status != published:
-                    await client.publish(self.topics.status(sysid), status, qos=1, retain=True,
-                                         timeout=self.params.mqtt_timeout_s)
-                    published = status
-                await _wait_for(self._stopping, self.params.poll_s)
-            watcher.cancel()
-
-
-async def _until_disconnected(client: "aiomqtt.Client") -> None:
-    """Returns never; raises aiomqtt.MqttError when the connection is lost (a client with no
-    subscription gets no messages, so this only waits)."""
-    async for _ in client.messages:
-        pass
-
-
-def _id_of(raw: bytes) -> Any:
-    with contextlib.suppress(ValueError, UnicodeDecodeError):  # not JSON: the ack's id is null
-        data = json.loads(raw.decode("utf-8"))
-        if isinstance(data, dict):
-            return data.get("id")
-    return None
-
 
 async def run_bridge(*, setup: BridgeSetup, params: BridgeParams = BridgeParams(),
                      stop: asyncio.Event) -> None:
