@@ -1,4 +1,4 @@
-"""Scenario files: the TOML of shared/CONTRACT.md loaded into immutable, typed configuration.
+"""Scenario files: the TOML of README.md's "Scenario files" loaded into immutable, typed configuration.
 
 Every key is checked: an unknown key, a wrong type, a value out of range, a missing leader, two
 vessels with one sysid, a ``listens_to`` edge to a vessel that does not exist, a follower with
@@ -17,7 +17,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from autopilot.navigation.chart import Chart, ChartError
 from autopilot.geo import GeoOrigin
@@ -30,6 +30,14 @@ OPEN_WATER_CELL_M = 25.0
 PLANNERS = ("fms", "fmm", "direct")
 ROLES = ("leader", "follower")
 SHAPES = ("V",)
+
+
+class ParamValues(Protocol):
+    """The vessel's tunable parameters in force, read by MAVLink name, SI values (``params["WP_RADIUS"]``,
+    metres): what the helm, the controllers and the formation laws read. The table (units,
+    ranges, defaults, checks) is the vessel's: :class:`autopilot.vessel.params.Params`."""
+
+    def __getitem__(self, name: str) -> float: ...
 
 
 class ScenarioError(ValueError):

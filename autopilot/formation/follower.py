@@ -51,7 +51,7 @@ from autopilot.geo import wrap_pi
 from autopilot.state import NavState
 from autopilot.formation.lookout import Obstacles
 from autopilot.navigation.setpoint import Setpoint
-from autopilot.vessel.params import Params
+from autopilot.scenario import ParamValues
 from autopilot.formation.peers import PeerState, PeerTable
 
 Point = tuple[float, float]
@@ -95,7 +95,7 @@ class Follower:
     listens_to: tuple[int, ...]
     #: every follower's slot (forward_m, starboard_m) in the leader's frame
     slots_fwd_stbd_m: Mapping[int, tuple[float, float]]
-    params: Params
+    params: ParamValues
     #: the leader's route as it last sent it (local metres), for dead reckoning
     leader_route_xy_m: tuple[Point, ...] = ()
     avoidance: AvoidanceState = field(default_factory=AvoidanceState)
@@ -111,8 +111,8 @@ class Follower:
             raise ValueError(f"follower {self.sysid} has no slot")
         self.set_params(self.params)
 
-    def set_params(self, params: Params) -> None:
-        """Put new parameter values in force (they are valid: ``Params`` checked them)."""
+    def set_params(self, params: ParamValues) -> None:
+        """Put new parameter values in force (they are valid: :class:`autopilot.vessel.params.Params` checked them)."""
         self.params = params
         self._gains = FormationGains.from_params(params)
         self._apf = ApfParams.from_params(params)

@@ -37,7 +37,7 @@ from autopilot.formation.events import MarkedObstacle
 from autopilot.state import NavState
 from autopilot.formation.slots import slot_offset_xy_m
 from autopilot.formation.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, sensed_objects
-from autopilot.vessel.params import Params
+from autopilot.scenario import ParamValues
 from autopilot.formation.peers import PeerTable
 
 Point = tuple[float, float]
@@ -70,12 +70,12 @@ class Leader:
     slots_fwd_stbd_m: Mapping[int, tuple[float, float]]
     #: the formation's tolerance, m: errors within it do not slow the leader
     tolerance_m: float
-    params: Params
+    params: ParamValues
     #: the mission's FMS saturation distance, m (None: the planner's default)
     safety_distance_m: float | None = None
     marked: list[MarkedObstacle] = field(default_factory=list)
 
-    def set_params(self, params: Params) -> None:
+    def set_params(self, params: ParamValues) -> None:
         self.params = params
 
     def cruise_speed_mps(self, *, nav: NavState, peers: PeerTable) -> float:

@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass
 
 from autopilot.geo import wrap_pi
-from autopilot.vessel.params import Params
+from autopilot.scenario import ParamValues
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -76,13 +76,13 @@ def pid_step(
     return output, PidState(integral=integral)
 
 
-def heading_gains(params: Params) -> PidGains:
+def heading_gains(params: ParamValues) -> PidGains:
     """Heading loop: error in radians, rate in rad/s, output rudder in [-1, 1]."""
     return PidGains(kp=params["HDG_P"], ki=params["HDG_I"], kd=params["HDG_D"],
                     integral_limit=params["HDG_IMAX"], output_min=-1.0, output_max=1.0)
 
 
-def speed_gains(params: Params) -> PidGains:
+def speed_gains(params: ParamValues) -> PidGains:
     """Speed loop: error in m/s, output throttle in [0, 1] (no astern: a surface vessel on a
     route never backs)."""
     return PidGains(kp=params["SPD_P"], ki=params["SPD_I"], kd=0.0,

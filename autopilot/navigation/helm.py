@@ -36,7 +36,7 @@ from autopilot.navigation.guidance import los_command
 from autopilot.state import NavState
 from autopilot.mavlink.modes import Mode
 from autopilot.navigation.setpoint import Setpoint, station_keeping_setpoint
-from autopilot.vessel.params import Params
+from autopilot.scenario import ParamValues
 
 Point = tuple[float, float]
 #: Below this speed over ground the crab angle is not measurable; taken as 0.
@@ -103,7 +103,7 @@ def _target_vertices(route: Sequence[Point], waypoints: Sequence[Point]) -> list
 class Helm:
     """Mode, arming, mission progress and the controllers' state of one vessel."""
 
-    params: Params
+    params: ParamValues
     chart: Chart
     home_xy_m: Point
     mode: Mode = Mode.HOLD
@@ -171,7 +171,7 @@ class Helm:
         if not armed:
             self._heading_pid, self._speed_pid = PidState(), PidState()
 
-    def set_params(self, params: Params) -> None:
+    def set_params(self, params: ParamValues) -> None:
         self.params = params
 
     # -- planning hand-off ------------------------------------------------------------------
