@@ -1,7 +1,7 @@
-"""The fleet's UDP ports on loopback (shared/CONTRACT.md, "MAVLink endpoints").
+"""The fleet's UDP ports on loopback (README.md, "Ports").
 
 Everything shifts by ``port_base`` so several fleets run side by side on one machine. Ports
-the contract fixes: the ground-station output 14550 and each vessel's ground-station port
+the public interface fixes: the ground-station output 14550 and each vessel's ground-station port
 14560 + sysid. Ports the project chose: the simulator's HIL endpoint 14500 and each vessel's
 peer port 15000 + sysid (peers are the other vessels of the formation).
 """

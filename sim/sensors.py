@@ -1,4 +1,4 @@
-"""The vessels' range sensor: 72 north-aligned sectors of 5 degrees (autopilot/hil.py's
+"""The vessels' range sensor: 72 north-aligned sectors of 5 degrees (autopilot.mavlink.hil's
 OBSTACLE_DISTANCE convention), seeing the scenario's obstacles, land and the other vessels.
 
 Sector ``i`` is centred on bearing ``i * 5`` degrees clockwise from north and spans +-2.5 deg;

@@ -1,8 +1,8 @@
-"""The ``fleetpilot`` command line (shared/CONTRACT.md, "The command line").
+"""The ``fleetpilot`` command line (its commands, flags and exit statuses: README.md).
 
 Each sub-command is a module of this package exposing ``add_parser(subparsers)`` and
 ``main(args) -> int``; heavy imports happen inside ``main`` so that ``fleetpilot --help`` and
-bad-input errors are quick. Exit statuses follow the contract: 0 success, 1 failure (no route,
+bad-input errors are quick. Exit statuses: 0 success, 1 failure (no route,
 mission failed, refused), 2 bad input. Bad input is one line on stderr, never a traceback.
 """
 

@@ -1,5 +1,5 @@
 """``fleetpilot bridge``: the fleet's telemetry to an MQTT broker, shore commands back
-(autopilot/bridge.py). Runs until SIGINT/SIGTERM; exit 0 on a clean stop, 2 on bad input."""
+(:mod:`autopilot.ground.bridge`). Runs until SIGINT/SIGTERM; exit 0 on a clean stop, 2 on bad input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``fleetpilot gcs ACTION``: the ground station on the command line (shared/CONTRACT.md).
+"""``fleetpilot gcs ACTION``: the ground station on the command line.
 
     fleetpilot gcs upload FILE [--sysid N] [--connect URL]   # a .plan or .waypoints mission
     fleetpilot gcs download FILE [--sysid N]                 # the vessel's mission, to a file

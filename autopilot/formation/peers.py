@@ -18,7 +18,7 @@ import numpy as np
 from autopilot.geo import course_of
 
 #: A reasonable staleness timeout, seconds: at 5 Hz positions this is 15 missed messages, and
-#: about MAVSDK's heartbeat watchdog (shared/REFERENCE.md).
+#: about MAVSDK's heartbeat watchdog (3 s).
 DEFAULT_PEER_TIMEOUT_S = 3.0
 
 

@@ -3,7 +3,7 @@ into (and written from) one typed list of :class:`MissionFileItem`, plus the mis
 
 The items are what the MAVLink mission protocol carries (MISSION_ITEM_INT): ``seq``, ``frame``
 (MAV_FRAME), ``command`` (MAV_CMD), ``params`` 1-4, the position and ``autocontinue``. Item 0 is
-home, as ArduPilot's mission protocol has it (REFERENCE.md, "Mission protocol"):
+home, as ArduPilot's mission protocol has it (item 0 is the home position; items 1..n the mission):
 
 - a ``.waypoints`` file lists home as its line of index 0 (MAVProxy's and Mission Planner's
   files, read by pymavlink's ``mavwp``);
