@@ -1,6 +1,8 @@
-"""The formation: slots and the consensus law on the leader-follower graph
-(:mod:`.consensus`), the improved artificial potential field (:mod:`.apf`), the peer table
-(:mod:`.peers`), the lookout (what the sensor shows without the fleet-mates), and the leader's
-and followers' parts (:mod:`.leader`, :mod:`.follower`). Pure laws and synchronous state
-machines: no sockets, no clock.
+"""The formation: the slots' geometry (:mod:`.slots`), the consensus law on the
+leader-follower graph and its fallbacks (:mod:`.consensus`), the improved artificial potential
+field (:mod:`.apf`) with its avoidance episode (:mod:`.avoidance`) and obstacle points
+(:mod:`.obstacles`), the laws' input checks (:mod:`.vectors`), the formation's typed events
+for STATUSTEXT (:mod:`.events`), the peer table (:mod:`.peers`), the lookout (what the sensor
+shows without the fleet-mates) and the leader's and followers' parts (:mod:`.leader`,
+:mod:`.follower`). Pure laws and synchronous state machines: no sockets, no clock.
 """
