@@ -3,8 +3,8 @@ missions/<scenario>.toml`` (the simulator and five vessel autopilots as real pro
 loopback UDP, in lockstep at ``--speedup max``), then its ``metrics.json`` and
 ``trajectory.csv`` read back.
 
-One run of each scenario per module (a module-scoped fixture), shared by every assertion on it.
-What is asserted is what the geometry implies and does not hang on the exact second: the
+One run of each scenario per test session (the session fixture ``flights`` of tests/conftest.py,
+which tests/test_inprocess.py shares), reused by every assertion on it. What is asserted is what the geometry implies and does not hang on the exact second: the
 physics is deterministic in simulation time, but the peers' messages arrive asynchronously, so
 the runs differ by a few seconds (README, "The paper's experiments", gives the spread).
 
@@ -14,118 +14,15 @@ The paper's Follower-k is our sysid k + 1. Each run takes 1-3 minutes of wall ti
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import signal
-import subprocess
-import sys
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
-import numpy as np
 import pytest
 
 from autopilot.vessel.params import params_for_vessel
-from autopilot.ports import free_fleet_ports
-from autopilot.ground.report import METRICS_FILE, TRAJECTORY_FILE, Track, read_trajectory
-from autopilot.scenario import Scenario, load_scenario
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(1200)]
 
-MISSIONS = Path(__file__).resolve().parent.parent / "missions"
-RUN_TIMEOUT_S = 900.0  # one scenario's wall time at the most, on a loaded machine
-STOP_WAIT_S = 30.0
 MIN = 60.0
-
-
-@dataclass(frozen=True, kw_only=True)
-class Flight:
-    """One ``fleetpilot run`` of a scenario: its exit status, output and results."""
-
-    scenario: Scenario
-    exit_code: int
-    output: str
-    metrics: dict[str, Any]
-    tracks: dict[int, Track]
-
-    def episodes(self) -> list[dict[str, Any]]:
-        """The avoidance episodes ``{sysid, start_s, end_s}`` in order of their start."""
-        return sorted(self.metrics["avoidance"], key=lambda e: e["start_s"])
-
-    def xy_at_m(self, sysid: int, t_s: float) -> np.ndarray:
-        """Where ``sysid`` was at ``t_s`` (the trajectory sample nearest in time), local frame, m."""
-        track = self.tracks[sysid]
-        return track.xy_m[int(np.argmin(np.abs(track.t_s - t_s)))]
-
-    def nearest_obstacle(self, sysid: int, t_s: float) -> int:
-        """The 1-based number (the scenario's order) of the obstacle nearest ``sysid`` at ``t_s``."""
-        xy = self.xy_at_m(sysid, t_s)
-        gaps = [math.dist(xy, o.xy_m) - o.collision_radius_m for o in self.scenario.obstacles]
-        return int(np.argmin(gaps)) + 1
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """SIGTERM the launcher (it stops every process it started, as its contract says), then kill."""
-    if proc.poll() is not None:
-        return
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(timeout=STOP_WAIT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=STOP_WAIT_S)
-
-
-def _pids_mentioning(marker: str) -> list[int]:
-    """Live processes whose command line holds ``marker`` (a run's own output folder)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit() and int(entry.name) != os.getpid():
-            try:
-                if marker in (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
-                    pids.append(int(entry.name))
-            except OSError:
-                continue
-    return pids
-
-
-def fly(name: str, out_dir: Path) -> Flight:
-    """``fleetpilot run missions/<name>.toml --out out_dir`` on a free port base, to its end."""
-    scenario = load_scenario(MISSIONS / f"{name}.toml")
-    ports = free_fleet_ports(sysids=range(1, len(scenario.vessels) + 1))
-    argv = [sys.executable, "-m", "autopilot", "run", str(MISSIONS / f"{name}.toml"), "--out", str(out_dir),
-            "--port-base", str(ports.port_base), "--speedup", "max"]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        output, _ = proc.communicate(timeout=RUN_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        _stop(proc)
-        output, _ = proc.communicate()
-        pytest.fail(f"{name}: fleetpilot run still going after {RUN_TIMEOUT_S:.0f} s wall:\n{output[-3000:]}")
-    finally:
-        _stop(proc)
-        for pid in _pids_mentioning(str(out_dir)):  # nothing of this run may outlive it
-            os.kill(pid, signal.SIGKILL)
-    assert (out_dir / METRICS_FILE).exists(), output[-3000:]
-    metrics = json.loads((out_dir / METRICS_FILE).read_text(encoding="utf-8"))
-    return Flight(scenario=scenario, exit_code=proc.returncode, output=output, metrics=metrics,
-                  tracks=read_trajectory(out_dir / TRAJECTORY_FILE))
-
-
-@pytest.fixture(scope="module")
-def flights(tmp_path_factory):
-    """``flights(name)``: that scenario's one run in this module, flown when first asked for."""
-    done: dict[str, Flight] = {}
-
-    def get(name: str) -> Flight:
-        if name not in done:
-            done[name] = fly(name, tmp_path_factory.mktemp(name) / "out")
-        return done[name]
-
-    return get
-
 
 SCENARIOS = ["paper-formation", "paper-obstacles", "paper-multi-obstacle", "paper-fms-route"]
 
