@@ -356,8 +356,9 @@ class Fleet:
             for t in out.transmits:
                 if t.link is not Link.PEER or t.to is To.FLEET:
                     continue
-                dst = t.to.sysid
-                assert isinstance(t.to, PeerId) and dst in self.cores
+                # the leader sends to PeerId(follower); the follower replies to the address heard
+                dst = t.to.sysid if isinstance(t.to, PeerId) else {a: s for s, a in PEER_ADDR.items()}[t.to]
+                assert dst in self.cores
                 if self.drop and dst == FOLLOWER:
                     continue
                 msg = wire(t.message, src=src)
@@ -435,7 +436,7 @@ def test_a_route_from_anyone_but_the_leader_is_denied(scenario):
     out = core.receive(Link.PEER, wire(mavlink.MAVLink_mission_count_message(FOLLOWER, 1, 2, 0), src=3),
                        ("127.0.0.1", 14603), 1.0)
     [reply] = [t for t in out.transmits if t.link is Link.PEER]
-    assert (reply.to, reply.message.type) == (PeerId(3), mavlink.MAV_MISSION_DENIED)
+    assert (reply.to, reply.message.type) == (("127.0.0.1", 14603), mavlink.MAV_MISSION_DENIED)  # to who spoke
 
 
 # ------------------------------------------------------------------------------------------------

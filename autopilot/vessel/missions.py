@@ -18,7 +18,7 @@ from autopilot.mavlink.link import Address
 from autopilot.mavlink.mission_server import (
     Client, Mission, MissionRefusal, MissionServer, Notice, Output, mission_from_json,
 )
-from autopilot.vessel.output import CoreOutput, Destination, Link, PeerId, To
+from autopilot.vessel.output import CoreOutput, Link, To
 from autopilot.vessel.persist import StateFileError
 
 if TYPE_CHECKING:
@@ -26,14 +26,13 @@ if TYPE_CHECKING:
 
 
 def emit(core: "VesselCore", out: CoreOutput, link: Link, output: Output) -> None:
-    """A mission server's output into the core's: replies on ``link`` (to the client's address
-    on the ground-station link, to the client's PeerId on the peer link), notices as STATUSTEXT."""
+    """A mission server's output into the core's: replies on ``link`` to the address the
+    client spoke from, notices as STATUSTEXT to every ground station."""
     for item in output:
         if isinstance(item, Notice):
             core.announce(out, item.severity, item.text)
         else:
-            to: Destination = PeerId(item.client.sysid) if link is Link.PEER else item.client.addr
-            out.send(link, item.message, to)
+            out.send(link, item.message, item.client.addr)
 
 
 def client_of(msg: mavlink.MAVLink_message, addr: Address) -> Client:
