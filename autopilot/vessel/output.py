@@ -9,8 +9,8 @@ fleet) maps to sockets and addresses, encoding each message once.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -46,22 +46,30 @@ class PeerId:
 Destination = Address | To | PeerId
 
 
-@dataclass(frozen=True, slots=True)
-class Transmit:
-    """One message (a pymavlink message object; the adapter encodes it) for a link's destination."""
+class Transmit(NamedTuple):
+    """One message (a pymavlink message object; the adapter encodes it) for a link's
+    destination. Immutable; a named tuple because the lockstep's hot path makes several per
+    step (a frozen dataclass costs ten times as much to build)."""
 
     link: Link
     message: mavlink.MAVLink_message
     to: Destination
 
 
-@dataclass(kw_only=True, slots=True)
 class CoreOutput:
-    """What one call of the core produced, in order."""
+    """What one call of the core produced, in order: ``transmits``, ``plan_jobs``, ``log_lines``
+    (keyword-only; a plain slotted class: one is built per message the core takes)."""
 
-    transmits: list[Transmit] = field(default_factory=list)
-    plan_jobs: list["PlanJob"] = field(default_factory=list)
-    log_lines: list[str] = field(default_factory=list)
+    __slots__ = ("transmits", "plan_jobs", "log_lines")
+
+    def __init__(self, *, transmits: list[Transmit] | None = None, plan_jobs: list["PlanJob"] | None = None,
+                 log_lines: list[str] | None = None) -> None:
+        self.transmits: list[Transmit] = [] if transmits is None else transmits
+        self.plan_jobs: list["PlanJob"] = [] if plan_jobs is None else plan_jobs
+        self.log_lines: list[str] = [] if log_lines is None else log_lines
+
+    def __repr__(self) -> str:
+        return f"CoreOutput(transmits={self.transmits!r}, plan_jobs={self.plan_jobs!r}, log_lines={self.log_lines!r})"
 
     def extend(self, other: "CoreOutput") -> None:
         self.transmits.extend(other.transmits)
