@@ -5,9 +5,10 @@ The in-process twin of :mod:`sim.lockstep` plus :func:`autopilot.ground.launcher
 **This is the one module of** ``sim`` **that links the onboard vessel**
 (:class:`autopilot.vessel.core.VesselCore`, one per vessel of the scenario) in place of the
 vessel processes, and the ground side's mission file, report and ground-station receive path in
-place of the launcher; the rest of ``sim`` uses only the wire and state modules. Tests and
-benchmarks use it to fly many scenarios quickly with the code the processes run; the
-processes over UDP remain the reference (tests/test_inprocess.py compares the two).
+place of the launcher; the rest of ``sim`` uses only the wire, state and foundation modules
+(:mod:`sim`). Tests and benchmarks use it to fly many scenarios quickly with the code the
+processes run; the processes over UDP remain the reference (tests/test_inprocess.py compares
+the two).
 
 Every message is encoded to a MAVLink 2 frame by its sender's own pymavlink ``MAVLink`` object
 (its sysid, compid and sequence number, as each endpoint of a process has) and decoded by the
@@ -73,7 +74,7 @@ import json
 import math
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -84,10 +85,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.ground.launcher import EventRecorder
 from autopilot.ground.missionfile import scenario_mission, to_wire
 from autopilot.ground.report import (
-    GCS_EVENTS_FILE, SIM_EVENTS_FILE, SIM_SUMMARY_FILE, Episode, Track, avoidance_episodes,
+    GCS_EVENTS_FILE, SIM_EVENTS_FILE, SIM_SUMMARY_FILE, TRAJECTORY_FILE, Episode, Track, avoidance_episodes,
     formation_converged_s, virtual_obstacles, write_report,
 )
-from autopilot.ground.station import VESSEL_COMPID, GcsParams, GroundStation, StatusEvent, mission_complete
+from autopilot.ground.station import GcsParams, GroundStation, mission_complete
+from autopilot.ground.vessel_telemetry import VESSEL_COMPID, StatusEvent
 from autopilot.mavlink.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
 from autopilot.mavlink.codec import decode_datagram, frame_of
 from autopilot.mavlink.link import Address
@@ -261,6 +263,133 @@ class FleetRun:
 
 
 # ------------------------------------------------------------------------------------------------
+# The ground station's part
+# ------------------------------------------------------------------------------------------------
+class GroundSide:
+    """The ground station's part of ``fleetpilot run`` (:func:`autopilot.ground.launcher.fly_scenario`)
+    in the in-process fleet: its HEARTBEAT every ``heartbeat_period_s``, the start (the mission to
+    the leader with :class:`MissionUpload`, every vessel armed, the leader AUTO and MISSION_START,
+    the followers FOLLOW, as COMMAND_LONGs), and what the vessels send it, through the ground
+    station's own receive path (:class:`GroundStation`: each vessel's telemetry, the STATUSTEXTs
+    joined from their chunks, stamped with the vessel's latest ``time_boot_ms``) into
+    :attr:`events` and, if given, gcs-events.jsonl (the launcher's :class:`EventRecorder`).
+
+    ``send(sysid, frame)`` puts a frame on its way to a vessel's ground-station link;
+    ``settle()`` delivers until nobody has anything more to send (the vessels answer at once, so
+    each of the start's steps is answered, or refused, when it returns)."""
+
+    def __init__(self, scenario: Scenario, *, params: GcsParams, send: Callable[[int, bytes], None],
+                 settle: Callable[[], None]) -> None:
+        self.scenario, self.params = scenario, params
+        self.leader = scenario.leader.sysid
+        self._send, self._settle = send, settle
+        self._sender = _Sender(params.sysid, params.compid)
+        self.station = GroundStation(params=params, vessel_addrs={v.sysid: (PORTS.host, PORTS.vessel_gcs(v.sysid))
+                                                                  for v in scenario.vessels},
+                                     tlog_dir=None, on_event=self._on_event)
+        self.events: list[dict[str, Any]] = []
+        self.recorder: EventRecorder | None = None
+        #: the open transaction: (sysid, message types, inbox)
+        self._subscription: tuple[int, frozenset[str], list[mavlink.MAVLink_message]] | None = None
+        self._upload: MissionUpload | None = None
+        self._next_heartbeat_s: float | None = None
+        self._last_seq = len(scenario.mission.waypoints_xy_m)
+
+    @property
+    def mission_complete(self) -> bool:
+        """The leader reached its last waypoint and holds, as the ground station sees it."""
+        return mission_complete(self.station.vessels.get(self.leader), last_seq=self._last_seq)
+
+    def handle_timer(self, now: float) -> None:
+        """The HEARTBEAT (MAV_TYPE_GCS) to every vessel when due, encoded once; an upload's re-send."""
+        if self._next_heartbeat_s is None or now >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now + self.params.heartbeat_period_s
+            frame = self._sender.frame(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+            for v in self.scenario.vessels:
+                self._send(v.sysid, frame)
+        if self._upload is not None:
+            due = self._upload.next_timer()
+            if due is not None and due <= now:
+                self._to(self.leader, *self._upload.handle_timer(now))
+
+    def receive(self, frame: bytes, source: Address) -> None:
+        for msg in _decode(frame, f"{source} to the ground station"):
+            self.station._handle(msg, source)  # its endpoint's message callback: the receive path
+            sub = self._subscription
+            if sub is not None and msg.get_srcSystem() == sub[0] and msg.get_type() in sub[1]:
+                target = (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
+                if target[0] in (0, self.params.sysid) and target[1] in (0, self.params.compid):
+                    sub[2].append(msg)
+
+    def start_mission(self, now: float) -> None:
+        """The launcher's start; raises :class:`InProcessError` when a step is refused or unanswered."""
+        for v in self.scenario.vessels:
+            known = self.station.vessels.get(v.sysid)
+            if known is None or known.lat_deg is None:
+                raise InProcessError(f"vessel {v.sysid} reports no heartbeat or position after the frames of t = 0")
+        self._upload_mission(now)
+        for v in self.scenario.vessels:
+            self._command(v.sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        custom = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        self._command(self.leader, mavlink.MAV_CMD_DO_SET_MODE, custom, Mode.AUTO)
+        for v in self.scenario.followers:
+            self._command(v.sysid, mavlink.MAV_CMD_DO_SET_MODE, custom, Mode.FOLLOW)
+        self._command(self.leader, mavlink.MAV_CMD_MISSION_START)
+
+    def _to(self, sysid: int, *msgs: mavlink.MAVLink_message) -> None:
+        for msg in msgs:
+            self._send(sysid, self._sender.frame(msg))
+
+    def _on_event(self, event: StatusEvent) -> None:
+        self.events.append({"sysid": event.sysid, "t_s": event.time_s, "severity": event.severity_name,
+                            "text": event.text})
+        if self.recorder is not None:
+            self.recorder(event)
+
+    def _upload_mission(self, now: float) -> None:
+        p = self.params
+        items = [to_wire(item) for item in scenario_mission(self.scenario)]
+        upload = self._upload = MissionUpload(items, target_system=self.leader, target_component=VESSEL_COMPID,
+                                              timeout_s=p.mission_timeout_s, retries=p.mission_retries)
+        inbox: list[mavlink.MAVLink_message] = []
+        self._subscription = (self.leader, frozenset(UPLOAD_REPLIES), inbox)
+        try:
+            self._to(self.leader, *upload.start(now))
+            while True:
+                self._settle()
+                if not inbox:
+                    break
+                replies, inbox[:] = list(inbox), []
+                for msg in replies:
+                    self._to(self.leader, *upload.receive(msg, now))
+        finally:
+            self._subscription = None
+        if not upload.done:
+            raise InProcessError(f"vessel {self.leader}: the mission upload stopped unanswered")
+        if upload.error is not None:
+            raise InProcessError(f"vessel {self.leader} refused the mission: {upload.error}")
+        self._upload = None
+
+    def _command(self, sysid: int, command: int, *params: float) -> None:
+        """COMMAND_LONG as the ground station sends it; its COMMAND_ACK must come, ACCEPTED."""
+        values = [float(v) for v in params] + [0.0] * (7 - len(params))
+        inbox: list[mavlink.MAVLink_message] = []
+        self._subscription = (sysid, frozenset({"COMMAND_ACK"}), inbox)
+        try:
+            self._to(sysid, mavlink.MAVLink_command_long_message(sysid, VESSEL_COMPID, command, 0, *values))
+            self._settle()
+        finally:
+            self._subscription = None
+        name = mavlink.enums["MAV_CMD"][command].name
+        acks = [m for m in inbox if m.command == command]
+        if not acks:
+            raise InProcessError(f"vessel {sysid}: no COMMAND_ACK for {name}")
+        if acks[0].result != mavlink.MAV_RESULT_ACCEPTED:
+            raise InProcessError(f"vessel {sysid} refused {name}: {mavlink.enums['MAV_RESULT'][acks[0].result].name}")
+
+
+# ------------------------------------------------------------------------------------------------
 # The fleet
 # ------------------------------------------------------------------------------------------------
 class InProcessFleet:
@@ -274,14 +403,11 @@ class InProcessFleet:
         self.world = World(scenario)
         self.sysids = self.world.sysids
         self.leader = scenario.leader.sysid
-        self.followers = tuple(v.sysid for v in scenario.followers)
         self.cores = {s: VesselCore(scenario=scenario, sysid=s, store=MemoryStore(params=dict(params or {})),
                                     ground_stations=(GCS_ADDR,)) for s in self.sysids}
-        self.gcs_params = gcs_params
-        #: each vessel's three endpoints' encoders, the simulator's and the ground station's
+        #: each vessel's three endpoints' encoders, and the simulator's
         self._senders = {(s, link): _Sender(s, mavlink.MAV_COMP_ID_AUTOPILOT1) for s in self.sysids for link in Link}
         self._sim = _Sender(SIM_SYSID, SIM_COMPID)
-        self._gcs = _Sender(gcs_params.sysid, gcs_params.compid)
         self._peer_addrs = {s: (PORTS.host, PORTS.vessel_peer(s)) for s in self.sysids}
         self._peer_sysid_at = {a: s for s, a in self._peer_addrs.items()}
         self._gcs_addrs = {s: (PORTS.host, PORTS.vessel_gcs(s)) for s in self.sysids}
@@ -293,16 +419,11 @@ class InProcessFleet:
         self._now = 0.0
         self._awaited_usec: int | None = None
         self.modes = {s: "UNKNOWN" for s in self.sysids}
-        self.events: list[dict[str, Any]] = []
         self.routes: list[tuple[float, tuple[tuple[float, float], ...]]] = []
         self.log_lines: list[str] = []
-        self._recorder: EventRecorder | None = None
-        self.station = GroundStation(params=gcs_params, vessel_addrs=dict(self._gcs_addrs), tlog_dir=None,
-                                     on_event=self._on_event)
-        #: the ground station's open transaction: (sysid, message types, inbox)
-        self._subscription: tuple[int, frozenset[str], list[mavlink.MAVLink_message]] | None = None
-        self._upload: MissionUpload | None = None
-        self._next_heartbeat_s = 0.0
+        self.ground = GroundSide(scenario, params=gcs_params, settle=self._deliver_all,
+                                 send=lambda sysid, frame: self._queue.append(
+                                     _Delivery(Link.GCS, sysid, None, frame, GCS_ADDR)))
         self._record_every_steps = max(1, round(record_interval_s / self.world.step_s))
         self._rows: dict[int, list[tuple]] = {s: [] for s in self.sysids}
         self._last_recorded_step = -1
@@ -317,11 +438,10 @@ class InProcessFleet:
         trajectory = sim_events = None
         if out_dir is not None:
             out_dir.mkdir(parents=True, exist_ok=True)
-            trajectory = TrajectoryWriter(out_dir / "trajectory.csv")
+            trajectory = TrajectoryWriter(out_dir / TRAJECTORY_FILE)
             sim_events = EventLog(out_dir / SIM_EVENTS_FILE)
             sim_events.write({"kind": "start", "t_s": 0.0, "vessels": list(self.sysids), "in_process": True})
-            self._recorder = EventRecorder(out_dir / GCS_EVENTS_FILE)
-        last_seq = len(self.scenario.mission.waypoints_xy_m)
+            self.ground.recorder = EventRecorder(out_dir / GCS_EVENTS_FILE)
         completed, reason = False, ""
         try:
             for c in world.initial_collisions():
@@ -341,8 +461,8 @@ class InProcessFleet:
                     self._record(navs, trajectory)
                 self._deliver_all()
                 if world.steps == 0:
-                    self._start_mission()
-                if mission_complete(self.station.vessels.get(self.leader), last_seq=last_seq):
+                    self.ground.start_mission(self._now)
+                if self.ground.mission_complete:
                     completed, reason = True, "mission complete: the leader reached its last waypoint"
                     break
                 if t_s >= limit_s - 1e-9:
@@ -351,22 +471,20 @@ class InProcessFleet:
                 world.advance()
             if self._last_recorded_step != world.steps:
                 self._record(world.nav_states(), trajectory)
+            if sim_events is not None:
+                sim_events.write({"kind": "stop", "t_s": round(world.time_s, 6), "by": "end"})
         finally:
-            if trajectory is not None:
-                trajectory.close()
-            if self._recorder is not None:
-                self._recorder.close()
+            for writer in (trajectory, sim_events, self.ground.recorder):
+                if writer is not None:
+                    writer.close()
         wall_time_s = time.perf_counter() - wall0
         result = FleetRun(
-            scenario=self.scenario, tracks=self._tracks(), events=self.events, collisions=list(world.collisions),
+            scenario=self.scenario, tracks=self._tracks(), events=self.ground.events, collisions=list(world.collisions),
             min_vessel_separation_m=world.min_vessel_separation_m,
             min_obstacle_clearance_m=world.min_obstacle_clearance_m, completed=completed, reason=reason,
             end_s=world.time_s, wall_time_s=wall_time_s, routes=self.routes, log_lines=self.log_lines,
             wrong_time_controls=dict(self.wrong_time_controls))
         if out_dir is not None:
-            assert sim_events is not None
-            sim_events.write({"kind": "stop", "t_s": round(world.time_s, 6), "by": "end"})
-            sim_events.close()
             self._write_outputs(out_dir, result, plots=plots)
         return result
 
@@ -520,104 +638,15 @@ class InProcessFleet:
             elif d.link is Link.SIM:
                 self._at_simulator(d.from_sysid, d.data)
             else:
-                self._at_ground_station(d.data, d.source)
+                self.ground.receive(d.data, d.source)
 
     def _timers(self) -> None:
         for s, core in self.cores.items():
             due = core.next_timer()
             if due is not None and due <= self._now:
                 self._route(s, core.handle_timer(self._now))
-        if self._upload is not None:
-            due = self._upload.next_timer()
-            if due is not None and due <= self._now:
-                self._gcs_send(self.leader, *self._upload.handle_timer(self._now))
-        if self._now >= self._next_heartbeat_s:
-            self._next_heartbeat_s = self._now + self.gcs_params.heartbeat_period_s
-            self._gcs_heartbeat()
+        self.ground.handle_timer(self._now)
         self._deliver_all()
-
-    # -- the ground station's side ----------------------------------------------------------------
-    def _at_ground_station(self, data: bytes, source: Address) -> None:
-        for msg in _decode(data, f"{source} to the ground station"):
-            self.station._handle(msg, source)  # its endpoint's receive path: telemetry, STATUSTEXTs
-            sub = self._subscription
-            if sub is not None and msg.get_srcSystem() == sub[0] and msg.get_type() in sub[1]:
-                target = (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
-                if target[0] in (0, self.gcs_params.sysid) and target[1] in (0, self.gcs_params.compid):
-                    sub[2].append(msg)
-
-    def _on_event(self, event: StatusEvent) -> None:
-        self.events.append({"sysid": event.sysid, "t_s": event.time_s, "severity": event.severity_name,
-                            "text": event.text})
-        if self._recorder is not None:
-            self._recorder(event)
-
-    def _gcs_send(self, sysid: int, *msgs: mavlink.MAVLink_message) -> None:
-        for msg in msgs:
-            self._queue.append(_Delivery(Link.GCS, sysid, None, self._gcs.frame(msg), GCS_ADDR))
-
-    def _gcs_heartbeat(self) -> None:
-        """The ground station's HEARTBEAT (MAV_TYPE_GCS) to every vessel, encoded once."""
-        data = self._gcs.frame(mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
-        for s in self.sysids:
-            self._queue.append(_Delivery(Link.GCS, s, None, data, GCS_ADDR))
-
-    def _start_mission(self) -> None:
-        """The launcher's start: the mission to the leader, every vessel armed, the leader AUTO
-        and MISSION_START, the followers FOLLOW."""
-        for s in self.sysids:
-            if self.station.vessels.get(s) is None or self.station.vessels[s].lat_deg is None:
-                raise InProcessError(f"vessel {s} reports no heartbeat or position after the frames of t = 0")
-        self._upload_mission()
-        for s in self.sysids:
-            self._command(s, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        self._command(self.leader, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.AUTO)
-        for s in self.followers:
-            self._command(s, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.FOLLOW)
-        self._command(self.leader, mavlink.MAV_CMD_MISSION_START)
-
-    def _upload_mission(self) -> None:
-        p = self.gcs_params
-        items = [to_wire(item) for item in scenario_mission(self.scenario)]
-        upload = self._upload = MissionUpload(items, target_system=self.leader, target_component=VESSEL_COMPID,
-                                              timeout_s=p.mission_timeout_s, retries=p.mission_retries)
-        inbox: list[mavlink.MAVLink_message] = []
-        self._subscription = (self.leader, frozenset(UPLOAD_REPLIES), inbox)
-        try:
-            self._gcs_send(self.leader, *upload.start(self._now))
-            while True:
-                self._deliver_all()
-                if not inbox:
-                    break
-                replies, inbox[:] = list(inbox), []
-                for msg in replies:
-                    self._gcs_send(self.leader, *upload.receive(msg, self._now))
-        finally:
-            self._subscription = None
-        if not upload.done:
-            raise InProcessError(f"vessel {self.leader}: the mission upload stopped unanswered")
-        if upload.error is not None:
-            raise InProcessError(f"vessel {self.leader} refused the mission: {upload.error}")
-        self._upload = None
-
-    def _command(self, sysid: int, command: int, *params: float) -> None:
-        """COMMAND_LONG as the ground station sends it; its COMMAND_ACK must come, ACCEPTED."""
-        values = [float(v) for v in params] + [0.0] * (7 - len(params))
-        inbox: list[mavlink.MAVLink_message] = []
-        self._subscription = (sysid, frozenset({"COMMAND_ACK"}), inbox)
-        try:
-            self._gcs_send(sysid, mavlink.MAVLink_command_long_message(sysid, VESSEL_COMPID, command, 0, *values))
-            self._deliver_all()
-        finally:
-            self._subscription = None
-        name = mavlink.enums["MAV_CMD"][command].name
-        acks = [m for m in inbox if m.command == command]
-        if not acks:
-            raise InProcessError(f"vessel {sysid}: no COMMAND_ACK for {name}")
-        if acks[0].result != mavlink.MAV_RESULT_ACCEPTED:
-            raise InProcessError(f"vessel {sysid} refused {name}: "
-                                 f"{mavlink.enums['MAV_RESULT'][acks[0].result].name}")
 
 
 def fly(scenario: Scenario, *, duration_s: float | None = None, params: Mapping[str, float] | None = None,
