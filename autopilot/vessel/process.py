@@ -46,7 +46,7 @@ __all__ = ["PLAN_TIMEOUT_S", "VesselOptions", "VesselProcess", "default_state_di
 #: The longest a route may take to plan before the vessel gives up and holds (wall s).
 PLAN_TIMEOUT_S = 300.0
 #: The timer loop's longest sleep (wall s): a deadline set meanwhile is seen this late at most.
-TIMER_MAX_SLEEP_S = 0.05
+TIMER_MAX_SLEEP_S = 0.1
 #: The tlog is flushed this often (wall s).
 TLOG_FLUSH_S = 1.0
 EXIT_OK = 0
