@@ -6,7 +6,8 @@ back down; bad missions are refused with the right MAV_MISSION_RESULT and leave 
 upload cut off half way leaves the old mission and the vehicle gives up after the protocol's
 retries; arm, set mode and mission start are acknowledged (DENIED with no mission); PARAM_SET
 out of range is refused, in range survives a SIGKILL, as does the mission (even mid-upload);
-telemetry keeps the contract's rates on simulation time; garbage on every port changes nothing.
+telemetry keeps the contract's rates on simulation time; garbage on every port changes nothing;
+a bug in the core (in a callback or in the timer) stops the process with status 1 and its traceback.
 """
 
 from __future__ import annotations
@@ -316,3 +317,43 @@ def test_gcs_failsafe_holds_when_fs_gcs_action_is_1(fleet):
             break
     assert any("ground station lost" in t for t in texts), texts
     assert hold is not None
+
+
+# ------------------------------------------------------------------------------------------------
+# the adapter: a bug in the core stops the process with status 1 and its traceback
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("where", ["receive", "handle_timer"])
+def test_a_bug_in_the_core_stops_the_process_with_status_1(tmp_path, fleet_ports, capsys, where):
+    import asyncio
+
+    from autopilot.scenario import load_scenario
+    from autopilot.vessel.process import VesselOptions, VesselProcess
+
+    async def main() -> int:
+        process = VesselProcess(VesselOptions(scenario=load_scenario(write_chart_scenario(tmp_path)), sysid=1,
+                                              ports=fleet_ports, state_dir=tmp_path / "state"))
+        real = getattr(process.core, where)
+
+        def broken(*args, **kwargs):
+            if where == "handle_timer" or args[0].value == "gcs":
+                raise ZeroDivisionError("a bug in the core")
+            return real(*args, **kwargs)
+
+        setattr(process.core, where, broken)
+        run = asyncio.create_task(process.run())
+        gcs = Gcs(fleet_ports)
+        try:
+            async with asyncio.timeout(10.0):
+                while not run.done():
+                    gcs.send(gcs.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+                    await asyncio.sleep(0.05)
+        finally:
+            gcs.close()
+        return await run
+
+    assert asyncio.run(main()) == 1
+    err = capsys.readouterr().err
+    assert "vessel 1: internal error" in err and "ZeroDivisionError: a bug in the core" in err
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((fleet_ports.host, fleet_ports.vessel_gcs(1)))  # every socket closed
+    s.close()
