@@ -41,7 +41,6 @@ says when ``tick`` next has work.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
