@@ -15,7 +15,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
