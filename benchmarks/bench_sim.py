@@ -128,7 +128,7 @@ def in_process_costs(n_vessels: int, work: Path) -> dict[str, float]:
                          yaw_rate_radps=nav.yaw_rate_radps, water_speed_mps=nav.water_speed_mps,
                          geo=sc.world.origin).pack(mav)
 
-    reply = encode_actuators(mav, time_usec=100_000, rudder=0.1, throttle=0.6, armed=True).pack(mav)
+    reply = encode_actuators(time_usec=100_000, rudder=0.1, throttle=0.6, armed=True).pack(mav)
     parser = mavlink.MAVLink(None)
     encode = per_call_s(encode_one, repeat=500) * n_vessels
     decode = per_call_s(lambda: decode_actuators(parser.parse_buffer(reply)[0]), repeat=500) * n_vessels

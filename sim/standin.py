@@ -137,7 +137,7 @@ class StandinAutopilot:
         elif mtype == "HIL_STATE_QUATERNION":
             nav = decode_hil_state(msg, self.geo) if getattr(self.law, "needs_nav", True) else None
             rudder, throttle = self.law(nav, self.scan)
-            reply = encode_actuators(self.endpoint.mav, time_usec=msg.time_usec, rudder=rudder,
+            reply = encode_actuators(time_usec=msg.time_usec, rudder=rudder,
                                      throttle=throttle, armed=True)
             self.frames_usec.append(msg.time_usec)
             if self.reply_delay_s > 0:

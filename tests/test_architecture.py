@@ -37,10 +37,6 @@ ALLOWED_UPWARD = {
     # and imports only the foundations (test_the_chart_imports_only_foundations), so this edge
     # makes no cycle: the chart is, in effect, a foundation kept with the navigation it serves.
     ("autopilot.scenario", "autopilot.navigation.chart"): "the scenario's world is a chart",
-    # TODO(issue 10): FLAGGED. The mission server (the vessel core engineer's file) checks each
-    # uploaded waypoint against the chart; the check belongs to the vessel, which could hand the
-    # server a predicate, leaving the wire free of the navigation package. Remove when it does.
-    ("autopilot.mavlink.mission_server", "autopilot.navigation.chart"): "waypoint check on the chart",
 }
 #: Imports that the order allows but the architecture does not: (package, package) -> why.
 FORBIDDEN = {
@@ -50,17 +46,15 @@ FORBIDDEN = {
 #: What ``sim`` may import of ``autopilot``: module names, or prefixes ending in "." for packages.
 SIM_ALLOWED = ("autopilot.mavlink.", "autopilot.state", "autopilot.units", "autopilot.geo", "autopilot.scenario",
                "autopilot.ports", "autopilot.navigation.chart", "autopilot.formation.slots")
-#: TODO(issue 10): modules of ``sim`` being written by others that do not keep to SIM_ALLOWED yet.
-#: sim/inprocess.py (the in-process fleet) drives the vessels' cores (autopilot.vessel.core) and
-#: the ground side's receive path, mission file and report (autopilot.ground.*) in one process.
-SIM_BEING_WRITTEN = {"sim/inprocess.py"}
+#: The one module of ``sim`` that links more: the in-process fleet (sim/inprocess.py) puts every
+#: vessel's real core (autopilot.vessel.core) and the ground station's part of ``fleetpilot run``
+#: (autopilot.ground.*) where the processes would be, in one process, for tests and sweeps. It is a
+#: composition root, not part of the simulator the vessels talk to; nothing in autopilot imports it.
+SIM_COMPOSITION_ROOTS = {"sim/inprocess.py"}
 
 MODULE_MAX_LINES = 500
 CLASS_MAX_LINES = 300
-#: TODO(issue 10): modules still being rewritten by others that are over a limit now (path ->
-#: what is over); empty at the time of writing: add an entry only while a rewrite is under way,
-#: and remove it when the rewrite lands.
-SIZE_BEING_REWRITTEN: dict[str, str] = {}
+
 
 
 def _modules(root: Path) -> list[Path]:
@@ -135,7 +129,7 @@ def test_the_simulator_uses_only_the_wire_the_foundations_the_chart_and_the_slot
     problems = []
     for path in _modules(SIM):
         rel = path.relative_to(ROOT).as_posix()
-        if rel in SIM_BEING_WRITTEN:
+        if rel in SIM_COMPOSITION_ROOTS:
             continue
         for line, imported in _imports(path):
             if imported.startswith("sim"):
@@ -161,13 +155,8 @@ def _sizes() -> list[tuple[str, str, int, int]]:
 
 def test_no_module_or_class_is_too_long():
     over = [f"{rel}: {what} has {n} lines (limit {limit})" for rel, what, n, limit in _sizes()
-            if n > limit and rel not in SIZE_BEING_REWRITTEN]
+            if n > limit]
     assert not over, "\n".join(over)
-
-
-def test_the_size_exemptions_are_still_needed():
-    over = {rel for rel, _, n, limit in _sizes() if n > limit}
-    assert set(SIZE_BEING_REWRITTEN) <= over, f"within the limits now, drop: {set(SIZE_BEING_REWRITTEN) - over}"
 
 
 def test_every_package_says_what_it_owns():

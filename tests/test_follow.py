@@ -14,16 +14,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.formation.apf import (
-    APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, AvoidanceEntered, AvoidanceLeft, PeerRepulsionParams,
-    VirtualObstacleAdded,
-)
+from autopilot.formation.apf import APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, PeerRepulsionParams
+from autopilot.formation.events import AvoidanceEntered, AvoidanceLeft, FormationSource, VirtualObstacleAdded
 from autopilot.navigation.chart import Chart
 from autopilot.formation.follower import Follower
 from autopilot.formation.consensus import (
-    FORMATION_PARAM_NAMES, FormationGains, FormationSource, TurnRateEstimate, consensus_velocity_mps,
-    leader_pace_factor, slot_offset_xy_m, slot_velocity_xy_mps, v_slots_fwd_stbd_m,
+    FORMATION_PARAM_NAMES, FormationGains, TurnRateEstimate, consensus_velocity_mps, leader_pace_factor,
 )
+from autopilot.formation.slots import slot_offset_xy_m, slot_velocity_xy_mps, v_slots_fwd_stbd_m
 from autopilot.geo import GeoOrigin
 from autopilot.navigation.helm import Helm
 from autopilot.mavlink.hil import SECTOR_COUNT
@@ -31,11 +29,13 @@ from autopilot.state import NavState, SectorScan
 from autopilot.formation.leader import Leader, MarkedObstacle, distance_to_polyline_m
 from autopilot.formation.lookout import Lookout
 from autopilot.mavlink.mission_items import home_item
-from autopilot.mavlink.mission_server import Client, Mission, MissionServer, Notice
+from autopilot.mavlink.mission_server import Client, MissionServer, Notice
+from autopilot.navigation.mission import ChartRules, Mission
 from autopilot.mavlink.modes import Mode
 from autopilot.vessel.params import PARAM_SPECS, ParamError, Params
 from autopilot.formation.peers import PeerState, PeerTable
-from autopilot.ground.report import AVOID_ENTER, AVOID_LEAVE, REPLAN, VIRTUAL_OBSTACLE, parse_event_text
+from autopilot.formation.events import EventKind
+from autopilot.ground.report import parse_event_text
 from autopilot.scenario import load_scenario
 from autopilot.units import KNOT_MPS
 from sim.inprocess import fly
@@ -274,7 +274,7 @@ def test_the_leader_replans_only_for_an_obstacle_that_threatens_its_route():
     assert mark.radius_m == pytest.approx(mark.radius_m) and mark.radius_m >= 50.0
     assert leader.look(nav=nav, obstacles=ahead, route_xy_m=route, segment_index=0) == ()  # known: once
     parsed = parse_event_text(mark.text)
-    assert parsed.kind == REPLAN and parsed.t_s == 100.0
+    assert parsed.kind == EventKind.REPLAN and parsed.t_s == 100.0
     assert parsed.xy_m == pytest.approx(mark.centre_xy_m, abs=0.06)
     never = _leader(RPL_DIST=0.0)
     assert not never.look(nav=nav, obstacles=ahead, route_xy_m=route, segment_index=0)[0].threat
@@ -318,7 +318,7 @@ def test_a_replan_keeps_the_route_until_the_new_one_comes():
 # ------------------------------------------------------------------------------------------------
 def test_a_follower_takes_a_route_only_from_the_leader():
     sent, texts, commits = [], [], []
-    server = MissionServer(sysid=3, compid=1, chart=CHART, mission=Mission(), commit=commits.append,
+    server = MissionServer(sysid=3, compid=1, rules=ChartRules(CHART), mission=Mission(), commit=commits.append,
                            home=lambda: home_item(lat_deg=30.0, lon_deg=122.0), accept_from=frozenset({1}),
                            name="Leader route")
     leader, other = Client(addr=("127.0.0.1", 1), sysid=1, compid=1), Client(addr=("127.0.0.1", 2), sysid=2, compid=1)
@@ -348,11 +348,11 @@ def test_a_follower_takes_a_route_only_from_the_leader():
 # the agreed event texts
 # ------------------------------------------------------------------------------------------------
 def test_formation_events_are_the_agreed_texts_and_fit_statustext():
-    cases = [(AvoidanceEntered(t_s=162.25, clearance_m=199.6), AVOID_ENTER),
-             (AvoidanceLeft(t_s=99999.9, duration_s=41.0, virtual_obstacles=1), AVOID_LEAVE),
+    cases = [(AvoidanceEntered(t_s=162.25, clearance_m=199.6), EventKind.AVOIDANCE_ENTERED),
+             (AvoidanceLeft(t_s=99999.9, duration_s=41.0, virtual_obstacles=1), EventKind.AVOIDANCE_LEFT),
              (VirtualObstacleAdded(t_s=99999.9, xy_m=(-12345.6, -12345.6), side="starboard", reason="balance"),
-              VIRTUAL_OBSTACLE),
-             (MarkedObstacle(centre_xy_m=(-12345.6, 12345.6), radius_m=999.0, t_s=99999.9, threat=True), REPLAN)]
+              EventKind.VIRTUAL_OBSTACLE),
+             (MarkedObstacle(centre_xy_m=(-12345.6, 12345.6), radius_m=999.0, t_s=99999.9, threat=True), EventKind.REPLAN)]
     for event, kind in cases:
         assert len(event.text) <= 50, event.text
         parsed = parse_event_text(event.text)

@@ -37,7 +37,7 @@ def test_hil_state_round_trip(heading_deg):
 
 def test_actuators_round_trip_and_clip():
     mav = mavlink.MAVLink(None, srcSystem=2)
-    msg = _wire(mav, encode_actuators(mav, time_usec=100_000, rudder=-0.25, throttle=3.0, armed=True))
+    msg = _wire(mav, encode_actuators(time_usec=100_000, rudder=-0.25, throttle=3.0, armed=True))
     assert msg.time_usec == 100_000
     assert decode_actuators(msg) == pytest.approx((-0.25, 1.0))
 

@@ -136,7 +136,7 @@ def test_lockstep_with_a_late_joiner_that_dies_and_rejoins(fleet_ports, tmp_path
             stranger = await MavEndpoint.open(sysid=77, remote_addr=sim_addr)
             stranger.send(stranger.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                         0, 4, 0))
-            one.endpoint.send(encode_actuators(one.endpoint.mav, time_usec=10**12, rudder=1.0, throttle=1.0, armed=True))
+            one.endpoint.send(encode_actuators(time_usec=10**12, rudder=1.0, throttle=1.0, armed=True))
             n_one = len(one.frames_usec)
             await until(lambda: len(one.frames_usec) > n_one + 20, timeout_s=30, what="stepping after bad input")
             stranger.close()

@@ -12,8 +12,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.navigation.chart import Chart
 from autopilot.geo import GeoOrigin
 from autopilot.mavlink.mission_items import home_item
+from autopilot.navigation.mission import ChartRules, Mission, build_mission
 from autopilot.mavlink.mission_server import (
-    ITEM_TIMEOUT_S, MAX_RETRIES, PROTOCOL_MESSAGES, Client, Mission, MissionServer, Notice, Reply, build_mission,
+    ITEM_TIMEOUT_S, MAX_RETRIES, PROTOCOL_MESSAGES, Client, MissionServer, Notice, Reply,
 )
 
 GEO = GeoOrigin(lat_deg=30.0, lon_deg=122.0)
@@ -33,7 +34,7 @@ class Harness:
         self.texts: list[str] = []
         self.commits: list[Mission] = []
         self.fail_commit = fail_commit
-        self.server = MissionServer(sysid=1, compid=1, chart=_chart(), mission=Mission(), commit=self._commit,
+        self.server = MissionServer(sysid=1, compid=1, rules=ChartRules(_chart()), mission=Mission(), commit=self._commit,
                                     home=lambda: home_item(lat_deg=30.0, lon_deg=122.0))
 
     def collect(self, output):

@@ -12,23 +12,24 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from autopilot.formation.events import EventKind
 from autopilot.ground.report import (
-    AVOID_ENTER, AVOID_LEAVE, VIRTUAL_OBSTACLE, Episode, FormationEvent, Track, avoidance_episodes,
+    Episode, FormationEvent, Track, avoidance_episodes,
     build_metrics, formation_converged_s, parse_event_text, read_trajectory, virtual_obstacles, write_report,
 )
 from autopilot.scenario import load_scenario
 
 
 @pytest.mark.parametrize("text, expected", [
-    ("AVOID enter", FormationEvent(kind=AVOID_ENTER)),
-    ("AVOID enter obstacle 180 m", FormationEvent(kind=AVOID_ENTER)),
-    ("AVOID leave t=192.5", FormationEvent(kind=AVOID_LEAVE, t_s=192.5)),
-    ("VOBST x=410.5 y=-3 t=720", FormationEvent(kind=VIRTUAL_OBSTACLE, xy_m=(410.5, -3.0), t_s=720.0)),
-    ("VOBST x=1e3 y=2.5e2 port", FormationEvent(kind=VIRTUAL_OBSTACLE, xy_m=(1000.0, 250.0))),
+    ("AVOID enter", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED)),
+    ("AVOID enter obstacle 180 m", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED)),
+    ("AVOID leave t=192.5", FormationEvent(kind=EventKind.AVOIDANCE_LEFT, t_s=192.5)),
+    ("VOBST x=410.5 y=-3 t=720", FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(410.5, -3.0), t_s=720.0)),
+    ("VOBST x=1e3 y=2.5e2 port", FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(1000.0, 250.0))),
     # the texts autopilot/avoidance.py writes for people
-    ("avoidance entered: obstacle 180 m", FormationEvent(kind=AVOID_ENTER)),
-    ("avoidance left after 30 s", FormationEvent(kind=AVOID_LEAVE)),
-    ("virtual obstacle port (410,-3)", FormationEvent(kind=VIRTUAL_OBSTACLE, xy_m=(410.0, -3.0))),
+    ("avoidance entered: obstacle 180 m", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED)),
+    ("avoidance left after 30 s", FormationEvent(kind=EventKind.AVOIDANCE_LEFT)),
+    ("virtual obstacle port (410,-3)", FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(410.0, -3.0))),
     ("Armed", None), ("AVOIDANCE enter", None), ("VOBST x=1", None), ("Mission complete", None),
 ])
 def test_parse_event_text(text, expected):

@@ -55,9 +55,6 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from autopilot.formation.consensus import FOLLOWER_MAX_SPEED_MPS
-# TODO(issue 10): tests/test_follow.py (another engineer's, being rewritten) imports these events from
-# here; remove this line when it imports them from autopilot.formation.events.
-from autopilot.formation.events import AvoidanceEntered, AvoidanceLeft, VirtualObstacleAdded  # noqa: F401
 from autopilot.formation.vectors import as_points, as_radii, as_xy, require, require_positive, unit_or
 
 

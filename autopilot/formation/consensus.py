@@ -20,9 +20,6 @@ from numpy.typing import ArrayLike
 from autopilot.formation.events import FormationChoice, FormationSource
 from autopilot.formation.slots import slot_offset_xy_m, slot_velocity_xy_mps
 from autopilot.formation.vectors import as_points, as_xy, require_positive
-# TODO(issue 10): tests/test_follow.py (being rewritten by another engineer) imports the slot
-# geometry from here; remove this line when it imports from autopilot.formation.slots.
-from autopilot.formation.slots import v_slots_fwd_stbd_m  # noqa: F401
 from autopilot.geo import course_of, wrap_pi
 from autopilot.units import KNOT_MPS
 

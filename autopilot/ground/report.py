@@ -54,10 +54,6 @@ TRAJECTORY_PICTURE = "trajectory.png"
 FORMATION_ERROR_PICTURE = "formation-error.png"
 
 #: The kinds :func:`parse_event_text` reads, by the formation's own event kinds.
-AVOID_ENTER = EventKind.AVOIDANCE_ENTERED
-AVOID_LEAVE = EventKind.AVOIDANCE_LEFT
-VIRTUAL_OBSTACLE = EventKind.VIRTUAL_OBSTACLE
-REPLAN = EventKind.REPLAN
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _T_WORD = re.compile(rf"(?:^|\s)t=({_NUMBER})(?:\s|$)")
@@ -71,8 +67,8 @@ _HUMAN_VOBST = re.compile(rf"^virtual obstacle\b.*\(\s*({_NUMBER})\s*,\s*({_NUMB
 
 @dataclass(frozen=True, kw_only=True)
 class FormationEvent:
-    """A parsed formation STATUSTEXT: ``kind`` is :data:`AVOID_ENTER`, :data:`AVOID_LEAVE`,
-    :data:`VIRTUAL_OBSTACLE` or :data:`REPLAN`; ``xy_m`` the virtual obstacle or the obstacle
+    """A parsed formation STATUSTEXT: ``kind`` is :attr:`EventKind.AVOIDANCE_ENTERED`, :attr:`EventKind.AVOIDANCE_LEFT`,
+    :attr:`EventKind.VIRTUAL_OBSTACLE` or :attr:`EventKind.REPLAN`; ``xy_m`` the virtual obstacle or the obstacle
     re-planned round (local metres); ``t_s`` the time the text carries, if any."""
 
     kind: EventKind
@@ -87,17 +83,17 @@ def parse_event_text(text: str) -> FormationEvent | None:
     t_match = _T_WORD.search(text)
     t_s = float(t_match.group(1)) if t_match else None
     if m := _AVOID.match(text):
-        return FormationEvent(kind=AVOID_ENTER if m.group(1) == "enter" else AVOID_LEAVE, t_s=t_s)
+        return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED if m.group(1) == "enter" else EventKind.AVOIDANCE_LEFT, t_s=t_s)
     if m := _VOBST.match(text):
-        return FormationEvent(kind=VIRTUAL_OBSTACLE, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
+        return FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
     if m := _REPLAN.match(text):
-        return FormationEvent(kind=REPLAN, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
+        return FormationEvent(kind=EventKind.REPLAN, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
     if _HUMAN_ENTER.match(text):
-        return FormationEvent(kind=AVOID_ENTER, t_s=t_s)
+        return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, t_s=t_s)
     if _HUMAN_LEAVE.match(text):
-        return FormationEvent(kind=AVOID_LEAVE, t_s=t_s)
+        return FormationEvent(kind=EventKind.AVOIDANCE_LEFT, t_s=t_s)
     if m := _HUMAN_VOBST.match(text):
-        return FormationEvent(kind=VIRTUAL_OBSTACLE, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
+        return FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
     return None
 
 
@@ -107,8 +103,8 @@ def avoiding_now(events: Iterable[Any]) -> bool:
     state = False
     for e in events:
         parsed = parse_event_text(e.text)
-        if parsed is not None and parsed.kind in (AVOID_ENTER, AVOID_LEAVE):
-            state = parsed.kind == AVOID_ENTER
+        if parsed is not None and parsed.kind in (EventKind.AVOIDANCE_ENTERED, EventKind.AVOIDANCE_LEFT):
+            state = parsed.kind == EventKind.AVOIDANCE_ENTERED
     return state
 
 
@@ -132,15 +128,15 @@ def avoidance_episodes(events: Iterable[Mapping[str, Any]], *, end_s: float) -> 
     episodes = []
     for e in events:
         parsed = parse_event_text(str(e.get("text", "")))
-        if parsed is None or parsed.kind == VIRTUAL_OBSTACLE:
+        if parsed is None or parsed.kind == EventKind.VIRTUAL_OBSTACLE:
             continue
         t = _event_time(e, parsed)
         if t is None:
             continue
         sysid = int(e["sysid"])
-        if parsed.kind == AVOID_ENTER and sysid not in open_since:
+        if parsed.kind == EventKind.AVOIDANCE_ENTERED and sysid not in open_since:
             open_since[sysid] = t
-        elif parsed.kind == AVOID_LEAVE and sysid in open_since:
+        elif parsed.kind == EventKind.AVOIDANCE_LEFT and sysid in open_since:
             episodes.append(Episode(sysid=sysid, start_s=open_since.pop(sysid), end_s=t))
     episodes += [Episode(sysid=s, start_s=t, end_s=max(t, end_s)) for s, t in open_since.items()]
     return sorted(episodes, key=lambda ep: (ep.start_s, ep.sysid))
@@ -148,12 +144,12 @@ def avoidance_episodes(events: Iterable[Mapping[str, Any]], *, end_s: float) -> 
 
 def virtual_obstacles(events: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """``[{sysid, t_s, xy_m}]`` of every VOBST event, in order."""
-    return _placed(events, VIRTUAL_OBSTACLE)
+    return _placed(events, EventKind.VIRTUAL_OBSTACLE)
 
 
 def replans(events: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """``[{sysid, t_s, xy_m}]`` of every REPLAN event (the leader's), in order."""
-    return _placed(events, REPLAN)
+    return _placed(events, EventKind.REPLAN)
 
 
 def _placed(events: Iterable[Mapping[str, Any]], kind: str) -> list[dict[str, Any]]:

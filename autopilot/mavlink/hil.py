@@ -100,14 +100,16 @@ def decode_hil_state(msg: mavlink.MAVLink_hil_state_quaternion_message, geo: Geo
     )
 
 
-def encode_actuators(
-    mav: mavlink.MAVLink, *, time_usec: int, rudder: float, throttle: float, armed: bool
-) -> mavlink.MAVLink_hil_actuator_controls_message:
+def encode_actuators(*, time_usec: int, rudder: float, throttle: float, armed: bool
+                     ) -> mavlink.MAVLink_hil_actuator_controls_message:
+    """The vessel's answer to a HIL state: rudder and throttle clipped to [-1, 1] in their
+    channels (:data:`RUDDER_INDEX`, :data:`THROTTLE_INDEX`), stamped with the state's
+    ``time_usec``; built without a codec object (the lockstep's hot path)."""
     controls = [0.0] * 16
-    controls[RUDDER_INDEX] = float(np.clip(rudder, -1.0, 1.0))
-    controls[THROTTLE_INDEX] = float(np.clip(throttle, -1.0, 1.0))
+    controls[RUDDER_INDEX] = -1.0 if rudder < -1.0 else 1.0 if rudder > 1.0 else float(rudder)
+    controls[THROTTLE_INDEX] = -1.0 if throttle < -1.0 else 1.0 if throttle > 1.0 else float(throttle)
     mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    return mav.hil_actuator_controls_encode(time_usec, controls, mode, 0)
+    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, 0)
 
 
 def decode_actuators(msg: mavlink.MAVLink_hil_actuator_controls_message) -> tuple[float, float]:

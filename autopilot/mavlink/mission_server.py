@@ -1,5 +1,7 @@
-"""The mission: its items (item 0 is home, as ArduPilot has it), their validation against the
-chart, and the vehicle side of the MAVLink mission protocol (upload, download, clear).
+"""The vehicle side of the MAVLink mission protocol (upload, download, clear); item 0 is home,
+as ArduPilot has it. What the vehicle can fly is not this module's judgement: it asks the
+:class:`MissionRules` it is given (a vessel's are its chart's,
+:class:`autopilot.navigation.mission.ChartRules`).
 
 Protocol (MAVLink developer guide, "Mission Protocol"):
 
@@ -31,7 +33,7 @@ Refusals, each with a STATUSTEXT saying why:
 | an upload from a second client while one runs | DENIED |
 
 Positions: ``x``/``y`` as degE7 integers (the _INT convention) inside; the legacy float
-messages are converted at this boundary. Waypoints become local metres with the chart's origin.
+messages are converted at this boundary.
 
 The server does no I/O (the manner of h11): :meth:`MissionServer.handle` and
 :meth:`MissionServer.tick` return what to send, in order, as :class:`Reply` (a message to one
@@ -43,11 +45,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.navigation.chart import Chart
 from autopilot.mavlink.link import Address
 from autopilot.mavlink.mission_items import MissionItemInt, NonFinitePosition
 
@@ -61,87 +62,12 @@ MAX_RETRIES = 5
 PROTOCOL_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
                                "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_ACK"})
 
-GLOBAL_FRAMES = frozenset({
-    mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
-    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-})
-SUPPORTED_COMMANDS = frozenset({mavlink.MAV_CMD_NAV_WAYPOINT})
-Point = tuple[float, float]
-
-
 class MissionRefusal(ValueError):
     """An item or mission refused: ``result`` is the MAV_MISSION_RESULT, ``str()`` the reason."""
 
     def __init__(self, result: int, reason: str) -> None:
         super().__init__(reason)
         self.result = result
-
-
-def check_item(item: MissionItemInt, chart: Chart) -> Point | None:
-    """Validate one item; its local position (None for item 0, home, which the vehicle sets
-    itself). Raises :class:`MissionRefusal` with the result code and the reason."""
-    if item.frame not in GLOBAL_FRAMES:
-        raise MissionRefusal(mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
-                             f"item {item.seq}: frame {item.frame} unsupported (use GLOBAL_RELATIVE_ALT_INT)")
-    if item.seq == 0:
-        return None
-    if item.command not in SUPPORTED_COMMANDS:
-        raise MissionRefusal(mavlink.MAV_MISSION_UNSUPPORTED,
-                             f"item {item.seq}: command {item.command} unsupported (only NAV_WAYPOINT)")
-    xy = chart.local_of(item.lat_deg, item.lon_deg)
-    x_min, x_max, y_min, y_max = chart.extent_xy_m
-    if not y_min <= xy[1] < y_max:
-        raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X,
-                             f"item {item.seq}: latitude {item.lat_deg:.6f} is off the chart")
-    if not x_min <= xy[0] < x_max:
-        raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM6_Y,
-                             f"item {item.seq}: longitude {item.lon_deg:.6f} is off the chart")
-    if chart.is_land(xy):
-        raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X,
-                             f"item {item.seq}: waypoint ({xy[0]:.0f}, {xy[1]:.0f}) m is on land")
-    return xy
-
-
-@dataclass(frozen=True, kw_only=True)
-class Mission:
-    """A valid mission: the items as received (item 0 the uploaded home, ignored) and the
-    waypoints of items 1.. in local metres. ``version`` increases with every commit."""
-
-    items: tuple[MissionItemInt, ...] = ()
-    waypoints_xy_m: tuple[Point, ...] = ()
-    version: int = 0
-
-    @property
-    def count(self) -> int:
-        """Items including home (what MISSION_COUNT reports); 0 for no mission at all."""
-        return len(self.items)
-
-    @property
-    def has_waypoints(self) -> bool:
-        return len(self.waypoints_xy_m) > 0
-
-    def to_items_json(self) -> list[dict[str, Any]]:
-        return [item.to_dict() for item in self.items]
-
-
-def build_mission(items: list[MissionItemInt], chart: Chart, *, version: int) -> Mission:
-    """Validate every item (in sequence) and make a :class:`Mission`; raises MissionRefusal."""
-    if len(items) > MAX_ITEMS:
-        raise MissionRefusal(mavlink.MAV_MISSION_NO_SPACE, f"{len(items)} items: at most {MAX_ITEMS} fit")
-    waypoints = []
-    for i, item in enumerate(items):
-        if item.seq != i:
-            raise MissionRefusal(mavlink.MAV_MISSION_INVALID_SEQUENCE, f"item {i} has seq {item.seq}")
-        xy = check_item(item, chart)
-        if xy is not None:
-            waypoints.append(xy)
-    return Mission(items=tuple(items), waypoints_xy_m=tuple(waypoints), version=version)
-
-
-def mission_from_json(items_json: list[dict[str, Any]], chart: Chart, *, version: int) -> Mission:
-    """A stored mission re-validated against today's chart; raises MissionRefusal or
-    (malformed file) KeyError/TypeError/ValueError."""
-    return build_mission([MissionItemInt.from_dict(d) for d in items_json], chart, version=version)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -183,7 +109,29 @@ class Notice:
 
 
 Output = list[Reply | Notice]
-Commit = Callable[[Mission], None]
+
+
+class StoredMission(Protocol):
+    """What the server needs of a mission: its items (item 0 the uploaded home), its version
+    (increases with every commit) and its waypoints (for the STATUSTEXT of an accepted one)."""
+
+    items: tuple[MissionItemInt, ...]
+    version: int
+    waypoints_xy_m: tuple[tuple[float, float], ...]
+
+
+class MissionRules(Protocol):
+    """The vehicle's judgement of what it can fly (:class:`autopilot.navigation.mission.ChartRules`
+    for a vessel on its chart): both raise :class:`MissionRefusal` with the MAV_MISSION_RESULT."""
+
+    def check_item(self, item: MissionItemInt) -> object:
+        """One item as it arrives (refused at once, before the rest are asked for)."""
+
+    def build(self, items: list[MissionItemInt], *, version: int) -> StoredMission:
+        """The whole mission, once every item has come."""
+
+
+Commit = Callable[[StoredMission], None]
 
 
 class MissionServer:
@@ -194,11 +142,11 @@ class MissionServer:
     protocol's timeouts are the ground station's, in real time). What to send comes back from
     :meth:`handle` and :meth:`tick` (see the module's docstring)."""
 
-    def __init__(self, *, sysid: int, compid: int, chart: Chart, mission: Mission, commit: Commit,
+    def __init__(self, *, sysid: int, compid: int, rules: MissionRules, mission: StoredMission, commit: Commit,
                  home: Callable[[], MissionItemInt], accept_from: frozenset[int] | None = None,
                  name: str = "Mission") -> None:
         self.sysid, self.compid = sysid, compid
-        self.chart = chart
+        self.rules = rules
         self.mission = mission
         self._commit, self._home = commit, home
         self._out: Output = []
@@ -323,7 +271,7 @@ class MissionServer:
                 item = MissionItemInt.from_message(msg)
             except NonFinitePosition as exc:
                 raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X, str(exc)) from None
-            check_item(item, self.chart)
+            self.rules.check_item(item)
         except MissionRefusal as refusal:
             self._upload = None
             self._ack(client, refusal.result)
@@ -339,7 +287,7 @@ class MissionServer:
 
     def _finish(self, client: Client, items: list[MissionItemInt]) -> None:
         try:
-            mission = build_mission(items, self.chart, version=self.mission.version + 1)
+            mission = self.rules.build(items, version=self.mission.version + 1)
         except MissionRefusal as refusal:
             self._ack(client, refusal.result)
             self._announce(mavlink.MAV_SEVERITY_WARNING, f"{self.name} refused: {refusal}")

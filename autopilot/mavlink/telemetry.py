@@ -11,7 +11,6 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink.hil import RUDDER_INDEX, THROTTLE_INDEX
 from autopilot.mavlink.position import time_boot_ms
 from autopilot.state import NavState
 
@@ -82,13 +81,3 @@ def named_value_float(*, name: str, value: float, time_s: float) -> mavlink.MAVL
     return mavlink.MAVLink_named_value_float_message(time_boot_ms(time_s), name.encode("ascii"), float(value))
 
 
-def actuator_controls(*, time_usec: int, rudder: float, throttle: float, armed: bool
-                      ) -> mavlink.MAVLink_hil_actuator_controls_message:
-    """The vessel's answer to a HIL state (the conventions of :mod:`autopilot.mavlink.hil`):
-    rudder and throttle clipped to [-1, 1] in their channels, stamped with the state's
-    ``time_usec``; built without a codec object (the lockstep's hot path)."""
-    controls = [0.0] * 16
-    controls[RUDDER_INDEX] = -1.0 if rudder < -1.0 else 1.0 if rudder > 1.0 else float(rudder)
-    controls[THROTTLE_INDEX] = -1.0 if throttle < -1.0 else 1.0 if throttle > 1.0 else float(throttle)
-    mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, 0)

@@ -42,7 +42,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.formation.peers import PeerState, PeerTable
 from autopilot.mavlink import telemetry
-from autopilot.mavlink.hil import decode_hil_state, decode_obstacle_distance
+from autopilot.mavlink.hil import decode_hil_state, decode_obstacle_distance, encode_actuators
 from autopilot.mavlink.link import Address
 from autopilot.mavlink.mission_items import MissionItemInt, home_item
 from autopilot.mavlink.mission_server import PROTOCOL_MESSAGES
@@ -286,13 +286,13 @@ class VesselCore:
         if not all(map(math.isfinite, (nav.time_s, *nav.xy_m, nav.heading_rad, *nav.vel_xy_mps,
                                        nav.yaw_rate_radps, nav.water_speed_mps))):
             self.invalid_states += 1
-            out.send(Link.SIM, telemetry.actuator_controls(time_usec=time_usec, rudder=0.0, throttle=0.0,
+            out.send(Link.SIM, encode_actuators(time_usec=time_usec, rudder=0.0, throttle=0.0,
                                                            armed=self.helm.armed), To.SIMULATOR)
             return
         self.nav = nav
         step = self.pilot.step(nav, self.scan)
         self.throttle = step.throttle
-        out.send(Link.SIM, telemetry.actuator_controls(time_usec=time_usec, rudder=step.rudder,
+        out.send(Link.SIM, encode_actuators(time_usec=time_usec, rudder=step.rudder,
                                                        throttle=step.throttle, armed=self.helm.armed), To.SIMULATOR)
         self.failsafes.state_received(out, time_usec=time_usec, now=now)
         self.handle_helm_events(out, step.events, now)

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink import telemetry
+from autopilot.mavlink.hil import encode_actuators
 from autopilot.mavlink.modes import Mode
 from autopilot.vessel.output import CoreOutput, Link, To
 
@@ -79,7 +79,7 @@ class Failsafes:
             self.sim_lost = True
             core.helm.neutral()
             core.throttle = 0.0
-            out.send(Link.SIM, telemetry.actuator_controls(time_usec=self.last_time_usec, rudder=0.0, throttle=0.0,
+            out.send(Link.SIM, encode_actuators(time_usec=self.last_time_usec, rudder=0.0, throttle=0.0,
                                                            armed=core.helm.armed), To.SIMULATOR)
             core.announce(out, mavlink.MAV_SEVERITY_CRITICAL,
                           f"Failsafe: no simulator state for {core.params['SIM_TIMEOUT_S']:g} s: neutral controls")

@@ -15,9 +15,8 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.link import Address
-from autopilot.mavlink.mission_server import (
-    Client, Mission, MissionRefusal, MissionServer, Notice, Output, mission_from_json,
-)
+from autopilot.mavlink.mission_server import Client, MissionRefusal, MissionServer, Notice, Output
+from autopilot.navigation.mission import ChartRules, Mission, mission_from_json
 from autopilot.vessel.output import CoreOutput, Link, To
 from autopilot.vessel.persist import StateFileError
 
@@ -46,7 +45,7 @@ class MissionService:
         self.core = core
         self.store = store
         self.warnings: list[str] = []
-        self.server = MissionServer(sysid=core.sysid, compid=mavlink.MAV_COMP_ID_AUTOPILOT1, chart=core.chart,
+        self.server = MissionServer(sysid=core.sysid, compid=mavlink.MAV_COMP_ID_AUTOPILOT1, rules=ChartRules(core.chart),
                                     mission=self._load(), commit=self._commit, home=core.home_item)
         core.helm.set_mission(self.server.mission.waypoints_xy_m)
         self._during: tuple[CoreOutput, float] | None = None  # the call a commit happens in

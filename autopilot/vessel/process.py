@@ -84,6 +84,9 @@ class VesselProcess:
         self._sim: MavEndpoint | None = None
         self._gcs: MavEndpoint | None = None
         self._peer: MavEndpoint | None = None
+        #: messages that came before every socket was open and the core had started: handed to
+        #: the core, in order, right after its start (none is lost, none is answered early)
+        self._early: list[tuple[Link, mavlink.MAVLink_message, Address]] | None = []
 
     # ==========================================================================================
     # The process
@@ -104,6 +107,9 @@ class VesselProcess:
             self._sim = await MavEndpoint.open(sysid=self.sysid, remote_addr=(host, ports.sim_hil),
                                                on_message=self._on_sim_message, name="sim")
             self._dispatch(self.core.start(time.monotonic()))
+            early, self._early = self._early or [], None
+            for link, msg, addr in early:
+                self._dispatch(self.core.receive(link, msg, addr, time.monotonic()))
             try:
                 async with asyncio.TaskGroup() as tg:
                     loops = [
@@ -194,13 +200,19 @@ class VesselProcess:
     # The links: messages in, the core's output out
     # ==========================================================================================
     def _on_sim_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
-        self._dispatch(self.core.receive(Link.SIM, msg, addr, time.monotonic()))
+        self._receive(Link.SIM, msg, addr)
 
     def _on_gcs_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
-        self._dispatch(self.core.receive(Link.GCS, msg, addr, time.monotonic()))
+        self._receive(Link.GCS, msg, addr)
 
     def _on_peer_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
-        self._dispatch(self.core.receive(Link.PEER, msg, addr, time.monotonic()))
+        self._receive(Link.PEER, msg, addr)
+
+    def _receive(self, link: Link, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        if self._early is not None:  # a socket opened before the others: wait for the start
+            self._early.append((link, msg, addr))
+            return
+        self._dispatch(self.core.receive(link, msg, addr, time.monotonic()))
 
     def _dispatch(self, out: CoreOutput) -> None:
         """Send the core's transmits in order, log its lines, queue its plan jobs."""

@@ -25,7 +25,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.mavlink.link import Address
 from autopilot.mavlink.mission_client import UPLOAD_REPLIES, MissionUpload, TransferRefused
 from autopilot.mavlink.mission_items import MissionItemInt, degE7
-from autopilot.mavlink.mission_server import Mission, MissionServer
+from autopilot.mavlink.mission_server import MissionServer
+from autopilot.navigation.mission import ChartRules, Mission
 from autopilot.vessel.missions import client_of, emit
 from autopilot.vessel.output import CoreOutput, Link, PeerId
 
@@ -144,7 +145,7 @@ class RouteReceiver:
 
     def __init__(self, core: "VesselCore", *, leader: int) -> None:
         self.core = core
-        self.server = MissionServer(sysid=core.sysid, compid=mavlink.MAV_COMP_ID_AUTOPILOT1, chart=core.chart,
+        self.server = MissionServer(sysid=core.sysid, compid=mavlink.MAV_COMP_ID_AUTOPILOT1, rules=ChartRules(core.chart),
                                     mission=Mission(), commit=self._commit, home=core.home_item,
                                     accept_from=frozenset({leader}), name="Leader route")
 
