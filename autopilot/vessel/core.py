@@ -286,14 +286,14 @@ class VesselCore:
         if not all(map(math.isfinite, (nav.time_s, *nav.xy_m, nav.heading_rad, *nav.vel_xy_mps,
                                        nav.yaw_rate_radps, nav.water_speed_mps))):
             self.invalid_states += 1
-            out.send(Link.SIM, encode_actuators(time_usec=time_usec, rudder=0.0, throttle=0.0,
-                                                           armed=self.helm.armed), To.SIMULATOR)
+            out.send(Link.SIM, encode_actuators(time_usec=time_usec, rudder=0.0, throttle=0.0, armed=self.helm.armed),
+                     To.SIMULATOR)
             return
         self.nav = nav
         step = self.pilot.step(nav, self.scan)
         self.throttle = step.throttle
-        out.send(Link.SIM, encode_actuators(time_usec=time_usec, rudder=step.rudder,
-                                                       throttle=step.throttle, armed=self.helm.armed), To.SIMULATOR)
+        out.send(Link.SIM, encode_actuators(time_usec=time_usec, rudder=step.rudder, throttle=step.throttle,
+                                            armed=self.helm.armed), To.SIMULATOR)
         self.failsafes.state_received(out, time_usec=time_usec, now=now)
         self.handle_helm_events(out, step.events, now)
         self.telemetry.send_due(out, clock="sim", clock_s=nav.time_s, time_s=nav.time_s, now=now)

@@ -80,7 +80,7 @@ class Failsafes:
             core.helm.neutral()
             core.throttle = 0.0
             out.send(Link.SIM, encode_actuators(time_usec=self.last_time_usec, rudder=0.0, throttle=0.0,
-                                                           armed=core.helm.armed), To.SIMULATOR)
+                                                armed=core.helm.armed), To.SIMULATOR)
             core.announce(out, mavlink.MAV_SEVERITY_CRITICAL,
                           f"Failsafe: no simulator state for {core.params['SIM_TIMEOUT_S']:g} s: neutral controls")
         deadline = self._gcs_deadline_s()
