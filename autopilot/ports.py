@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import random
 import socket
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 HOST = "127.0.0.1"
@@ -45,23 +46,26 @@ class FleetPorts:
         return VESSEL_PEER_PORT_BASE + self.port_base + sysid
 
 
+def busy_ports(ports: FleetPorts, *, sysids: Iterable[int] = range(1, 61)) -> list[tuple[int, str]]:
+    """(port, what it is) of every port of ``ports`` (ground-station output, simulator, and each
+    of ``sysids``' ground-station and peer ports) that cannot be bound on loopback now."""
+    wanted = [(ports.gcs_output, "the ground-station output"), (ports.sim_hil, "the simulator")]
+    for s in sysids:
+        wanted += [(ports.vessel_gcs(s), f"vessel {s}'s ground-station port"),
+                   (ports.vessel_peer(s), f"vessel {s}'s peer port")]
+    busy = []
+    for port, what in wanted:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind((ports.host, port))
+            except OSError:
+                busy.append((port, what))
+    return busy
+
+
 def ports_free(ports: FleetPorts, *, sysids: range = range(1, 61)) -> bool:
-    """Whether every port of ``ports`` (ground-station output, simulator, and each of ``sysids``'
-    ground-station and peer ports) can be bound on loopback now."""
-    wanted = [ports.gcs_output, ports.sim_hil] + [ports.vessel_gcs(s) for s in sysids]
-    wanted += [ports.vessel_peer(s) for s in sysids]
-    socks: list[socket.socket] = []
-    try:
-        for port in wanted:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            socks.append(sock)
-            sock.bind((ports.host, port))
-        return True
-    except OSError:
-        return False
-    finally:
-        for sock in socks:
-            sock.close()
+    """Whether every port of ``ports`` (see :func:`busy_ports`) can be bound on loopback now."""
+    return not busy_ports(ports, sysids=sysids)
 
 
 def free_fleet_ports(*, sysids: range = range(1, 61), attempts: int = 200) -> FleetPorts:

@@ -124,6 +124,7 @@ class MemoryStore:
 
     params: dict[str, float] = field(default_factory=dict)
     mission: list[dict[str, Any]] | None = None
+    flight: dict[str, Any] | None = None
 
     def load_params(self) -> dict[str, float]:
         return dict(self.params)
@@ -136,6 +137,12 @@ class MemoryStore:
 
     def save_mission(self, items: list[dict[str, Any]]) -> None:
         self.mission = list(items)
+
+    def load_flight(self) -> dict[str, Any] | None:
+        return None if self.flight is None else dict(self.flight)
+
+    def save_flight(self, record: Mapping[str, Any]) -> None:
+        self.flight = dict(record)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -20,7 +20,8 @@ Each step k, at t_k = k * step_s:
    ``time_usec_of(t_k)``, at most ``reply_timeout_s`` of wall time. A vessel that misses keeps
    its last controls and is counted late (a stderr line and a ``late`` event); after
    ``dead_after_misses`` misses in a row it is no longer waited for (``dead``), so one dead
-   process never freezes the fleet. A dead vessel still gets every frame, and is live again
+   process never freezes the fleet, and its hull goes on under neutral controls (rudder 0,
+   throttle 0), not its last ones. A dead vessel still gets every frame, and is live again
    (``rejoin``) as soon as it answers the frame of the moment or speaks from a new address (a
    restarted process); a process that only sends heartbeats, or whose answers always come a
    step late, is not waited for again. With no live vessel at all,
@@ -407,8 +408,9 @@ class LockstepSimulator:
             link.consecutive_misses += 1
             link.late_replies += 1
             self._event({"kind": "late", "sysid": s, "t_s": round(t_s, 6), "in_a_row": link.consecutive_misses})
-            if link.consecutive_misses >= self.params.dead_after_misses:
+            if link.consecutive_misses >= self.params.dead_after_misses and not link.dead:
                 link.dead = True
+                self.world.set_controls(s, rudder=0.0, throttle=0.0)  # a dead autopilot steers nothing
                 self._event({"kind": "dead", "sysid": s, "t_s": round(t_s, 6)})
                 self._log(f"vessel {s} dead at t={t_s:.1f} s: {link.consecutive_misses} replies missed in a row; "
                           "no longer waited for (it rejoins when it answers)")

@@ -31,6 +31,7 @@ class MemoryStore:
     def __init__(self) -> None:
         self.params: dict[str, float] = {}
         self.mission: list | None = None
+        self.flight: dict | None = None
         self.fail = False
 
     def load_params(self) -> dict[str, float]:
@@ -48,6 +49,14 @@ class MemoryStore:
         if self.fail:
             raise OSError(28, "No space left on device")
         self.mission = list(items)
+
+    def load_flight(self):
+        return self.flight
+
+    def save_flight(self, record) -> None:
+        if self.fail:
+            raise OSError(28, "No space left on device")
+        self.flight = dict(record)
 
 
 def wire(msg: mavlink.MAVLink_message, *, src: int, comp: int = 1) -> mavlink.MAVLink_message:

@@ -16,6 +16,8 @@ from autopilot.scenario import ScenarioError
 
 #: sub-command modules, in the order ``--help`` lists them
 COMMAND_MODULES = ("run", "up", "gcs", "plan", "bridge", "vessel", "sim")
+#: the commands a launcher starts as the fleet's processes (autopilot.ground.lifeline)
+FLEET_CHILD_COMMANDS = frozenset({"sim", "vessel", "bridge"})
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -47,6 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command in FLEET_CHILD_COMMANDS:
+        from autopilot.ground.lifeline import bind_to_parent
+
+        bind_to_parent()  # started by a launcher: die with it
     try:
         return int(args.handler(args))
     except (ScenarioError, BadInput) as exc:

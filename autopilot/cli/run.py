@@ -7,7 +7,7 @@ station over MAVLink (autopilot.ground.launcher), stops everything, writes the o
                    [--mqtt URL]
 
 Exit status: 0 the mission completed with no collision; 1 it failed, timed out, had a collision
-or was interrupted; 2 bad input (one line, nothing started).
+or was interrupted; 2 bad input or a port base in use (one line, nothing started).
 """
 
 from __future__ import annotations
@@ -73,6 +73,20 @@ def check_fleet_arguments(args: argparse.Namespace):
     return scenario
 
 
+def claim_port_base(args: argparse.Namespace, scenario):
+    """Lock the port base for this launcher's lifetime and check every port of it the fleet
+    uses (autopilot.ground.fleet_lock); a busy base is BadInput (one line, exit 2). Returns the
+    lock (a context manager)."""
+    from autopilot.ground.fleet_lock import PortBaseBusy
+    from autopilot.ground.fleet_lock import claim_port_base as claim
+    from autopilot.ports import FleetPorts
+
+    try:
+        return claim(FleetPorts(port_base=args.port_base), [v.sysid for v in scenario.vessels])
+    except PortBaseBusy as exc:
+        raise BadInput(str(exc)) from None
+
+
 def default_out_dir(scenario_name: str, *, suffix: str = "") -> Path:
     return Path("runs") / f"{scenario_name}{suffix}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -117,11 +131,12 @@ def main(args: argparse.Namespace) -> int:
     view = FleetView(stream=sys.stdout, live=sys.stdout.isatty(), period_s=5.0)
     print(f"fleetpilot run: {scenario.name}: {len(scenario.vessels)} vessel(s), speedup {args.speedup}, "
           f"outputs in {out}", flush=True)
-    try:
-        result, _ = asyncio.run(run_until_signal(lambda: run_fleet(options, view=view)))
-    except FleetError as exc:
-        print(f"fleetpilot run: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+    with claim_port_base(args, scenario):
+        try:
+            result, _ = asyncio.run(run_until_signal(lambda: run_fleet(options, view=view)))
+        except FleetError as exc:
+            print(f"fleetpilot run: {exc}", file=sys.stderr)
+            return EXIT_FAILED
     print(format_summary(result, out), flush=True)
     return EXIT_OK if result.ok else EXIT_FAILED
 

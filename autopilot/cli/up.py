@@ -5,7 +5,11 @@ MAVProxy, MAVSDK or ``fleetpilot gcs`` to fly. Prints every vessel's MAVLink end
 
     fleetpilot up SCENARIO [--speedup X|max] [--port-base N] [--mqtt URL]
 
-Exit status: 0 on a clean stop; 1 if the fleet could not start or a process died; 2 bad input.
+A vessel process that dies is restarted (3 times at most) and resumes what it was doing; the
+simulator's death, or a vessel's after its restarts, ends the fleet.
+
+Exit status: 0 on a clean stop; 1 if the fleet could not start or a process died for good; 2 bad
+input or a port base in use.
 """
 
 from __future__ import annotations
@@ -15,7 +19,9 @@ import asyncio
 import sys
 
 from autopilot.cli import EXIT_FAILED, EXIT_OK
-from autopilot.cli.run import add_fleet_arguments, check_fleet_arguments, default_out_dir, run_until_signal
+from autopilot.cli.run import (
+    add_fleet_arguments, check_fleet_arguments, claim_port_base, default_out_dir, run_until_signal,
+)
 
 #: how long the vessels have to answer the launcher's probe, wall s
 UP_HEARTBEAT_TIMEOUT_S = 60.0
@@ -31,18 +37,23 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     scenario = check_fleet_arguments(args)
     out = default_out_dir(scenario.name, suffix="-up")
-    status, _ = asyncio.run(run_until_signal(lambda: _up(args, scenario, out)))
+    with claim_port_base(args, scenario):
+        status, _ = asyncio.run(run_until_signal(lambda: _up(args, scenario, out)))
     return status
 
 
 async def _up(args: argparse.Namespace, scenario, out) -> int:
+    from autopilot.ground.fleet_identity import check_fleet, new_fleet_id
     from autopilot.ground.launcher import FleetProcesses
     from autopilot.ground.station import GcsError, GroundStation
+    from autopilot.ground.supervisor import Supervisor
     from autopilot.ports import FleetPorts
 
     ports = FleetPorts(port_base=args.port_base)
+    fleet_id = new_fleet_id()
     processes = FleetProcesses(scenario_path=args.scenario, scenario=scenario, ports=ports, out_dir=out,
-                               speedup=args.speedup, mqtt_url=args.mqtt)
+                               speedup=args.speedup, mqtt_url=args.mqtt, fleet_id=fleet_id)
+    supervisor = Supervisor(processes=processes)
     sysids = [v.sysid for v in scenario.vessels]
     try:
         processes.start()
@@ -62,6 +73,7 @@ async def _up(args: argparse.Namespace, scenario, out) -> int:
                             return EXIT_FAILED
                         await asyncio.wait({waiting}, timeout=0.2)
                     waiting.result()
+                    await check_fleet(probe, sysids, fleet_id=fleet_id)  # only the vessels started here
                 finally:
                     heartbeat.cancel()
         except GcsError as exc:
@@ -71,14 +83,13 @@ async def _up(args: argparse.Namespace, scenario, out) -> int:
             await probe.close()
         print(format_endpoints(scenario, ports, speedup=args.speedup, out=out, mqtt_url=args.mqtt), flush=True)
         try:
-            while not processes.exited():
+            while (death := supervisor.check(time_s=None)) is None:  # a dead vessel is restarted
                 await asyncio.sleep(0.2)
         except asyncio.CancelledError:
             asyncio.current_task().uncancel()
             print("fleetpilot up: stopping the fleet", flush=True)
             return EXIT_OK
-        name, status = processes.exited()[0]
-        print(f"fleetpilot up: {name} exited with status {status}: {processes.log_tail(name)}", file=sys.stderr)
+        print(f"fleetpilot up: {death.reason}", file=sys.stderr)
         return EXIT_FAILED
     except asyncio.CancelledError:
         asyncio.current_task().uncancel()

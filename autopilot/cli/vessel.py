@@ -22,6 +22,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--state-dir", type=Path, default=None,
                    help="where mission.json and params.json live (default runs/state/<scenario>-p<port-base>/vessel-<sysid>)")
     p.add_argument("--tlog", type=Path, default=None, help="record the ground-station link's MAVLink traffic here")
+    p.add_argument("--fleet-id", default=None, metavar="HEX",
+                   help="the launcher's fleet identity (1-16 hex digits), reported in AUTOPILOT_VERSION's uid")
+    p.add_argument("--fresh", action="store_true",
+                   help="a new flight: do not resume the flight record of the state directory (mode, armed, item)")
     p.set_defaults(handler=main)
 
 
@@ -43,10 +47,15 @@ def main(args: argparse.Namespace) -> int:
     # the parameters are checked now, so a bad [params] table is one line and exit 2
     from autopilot.vessel.params import params_for_vessel
     params_for_vessel(scenario)
+    from autopilot.ground.fleet_identity import parse_fleet_id
+    try:
+        fleet_id = 0 if args.fleet_id is None else parse_fleet_id(args.fleet_id)
+    except ValueError as exc:
+        raise BadInput(f"--fleet-id: {exc}") from None
     ports = FleetPorts(port_base=args.port_base)
     state_dir = args.state_dir or default_state_dir(scenario, sysid=args.sysid, port_base=args.port_base)
     options = VesselOptions(scenario=scenario, sysid=args.sysid, ports=ports, state_dir=state_dir,
-                            tlog_path=args.tlog)
+                            tlog_path=args.tlog, fleet_id=fleet_id, resume=not args.fresh)
     try:
         return asyncio.run(run_vessel(options))
     except OSError as exc:

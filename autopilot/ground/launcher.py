@@ -35,6 +35,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from autopilot.ground.fleet_identity import check_fleet, format_fleet_id, new_fleet_id
+from autopilot.ground.ground_truth import leader_at_goal
+from autopilot.ground.supervisor import Supervisor
+from autopilot.ground.lifeline import child_environment
 from autopilot.ports import FleetPorts
 from autopilot.scenario import Scenario
 
@@ -77,6 +81,7 @@ class _Child:
     popen: subprocess.Popen
     log: TextIO
     critical: bool = True  # the fleet cannot go on without it (the MQTT bridge is not)
+    argv: list[str] = field(default_factory=list)  # how it was started (a restart starts it so again)
 
 
 @dataclass(kw_only=True)
@@ -90,7 +95,11 @@ class FleetProcesses:
     out_dir: Path
     speedup: str = "max"
     mqtt_url: str | None = None  # also start the MQTT bridge (autopilot.ground.bridge), not critical
+    fleet_id: int = 0  # given to every vessel (--fleet-id), reported in its AUTOPILOT_VERSION (0: none)
     children: list[_Child] = field(default_factory=list)
+
+    def state_dir(self, sysid: int) -> Path:
+        return self.out_dir / "state" / f"vessel-{sysid}"
 
     def commands(self) -> list[tuple[str, list[str]]]:
         """(name, argv) of every process, the simulator first, the MQTT bridge (if any) last."""
@@ -99,10 +108,11 @@ class FleetProcesses:
         port_base = str(self.ports.port_base)
         cmds = [("sim", base + ["sim", scenario, "--port-base", port_base, "--speedup", self.speedup,
                                 "--out", str(self.out_dir)])]
+        identity = ["--fleet-id", format_fleet_id(self.fleet_id)] if self.fleet_id else []
         for v in self.scenario.vessels:
             cmds.append((f"vessel-{v.sysid}", base + [
                 "vessel", scenario, "--sysid", str(v.sysid), "--port-base", port_base,
-                "--state-dir", str(self.out_dir / "state" / f"vessel-{v.sysid}")]))
+                "--state-dir", str(self.state_dir(v.sysid))] + identity))
         if self.mqtt_url is not None:
             from autopilot.ground.bridge import bridge_command
 
@@ -113,17 +123,31 @@ class FleetProcesses:
 
     def start(self) -> None:
         """Start every process (each in a new session: its own process group, away from the
-        terminal's Ctrl-C, which this launcher handles)."""
+        terminal's Ctrl-C, which this launcher handles). Each dies with the launcher
+        (:mod:`autopilot.ground.lifeline`). A new fleet resumes no earlier flight: the vessels'
+        first start has ``--fresh`` (a reused folder's flight record is not resumed), a restart
+        (:meth:`respawn`) has not."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         for name, argv in self.commands():
-            log = open(self.out_dir / f"{name}.log", "w", encoding="utf-8")
-            try:
-                popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                         start_new_session=True)
-            except BaseException:
-                log.close()
-                raise
-            self.children.append(_Child(name=name, popen=popen, log=log, critical=name != "bridge"))
+            self.children.append(self._spawn(name, argv + (["--fresh"] if name.startswith("vessel-") else []),
+                                             log_mode="w"))
+            self.children[-1].argv = argv
+
+    def respawn(self, child: _Child) -> None:
+        """Start a process that ended again, with the same command (its log appended to)."""
+        child.log.close()
+        again = self._spawn(child.name, child.argv, log_mode="a")
+        child.popen, child.log = again.popen, again.log
+
+    def _spawn(self, name: str, argv: list[str], *, log_mode: str) -> _Child:
+        log = open(self.out_dir / f"{name}.log", log_mode, encoding="utf-8")
+        try:
+            popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                     start_new_session=True, env=child_environment())
+        except BaseException:
+            log.close()
+            raise
+        return _Child(name=name, popen=popen, log=log, critical=name != "bridge", argv=argv)
 
     @property
     def pids(self) -> list[int]:
@@ -195,11 +219,22 @@ async def fly_scenario(
     on_tick: Callable[[], None] | None = None,
     on_note: Callable[[str], None] | None = None,
     heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
+    supervisor: Supervisor | None = None,
+    fleet_id: int | None = None,
+    trajectory_path: Path | None = None,
 ) -> Outcome:
     """Fly the scenario's mission with the fleet ``gcs`` talks to (see the module's docstring);
     ``on_tick`` is called every watch period (progress), ``on_note`` with each step's line.
     Raises :class:`autopilot.ground.station.GcsError` when a step is refused or unanswered and
-    :class:`FleetError` when a process dies before the mission starts."""
+    :class:`FleetError` when a process dies before the mission starts.
+
+    With ``fleet_id``, nothing is sent to a fleet whose vessels do not all report it
+    (:func:`autopilot.ground.fleet_identity.check_fleet`). With ``supervisor``, a vessel process
+    that dies once the mission runs is restarted (:mod:`autopilot.ground.supervisor`) and not
+    counted lost while it comes back. With ``trajectory_path`` (the simulator's
+    ``trajectory.csv``), the mission is complete only when the simulator's ground truth agrees:
+    the leader within ``acceptance_radius_m`` of the last waypoint
+    (:mod:`autopilot.ground.ground_truth`)."""
     from autopilot.ground import station as ground
     from autopilot.ground.missionfile import scenario_mission
 
@@ -223,6 +258,8 @@ async def fly_scenario(
     await watched(gcs.wait_for_vessels(sysids, timeout_s=heartbeat_timeout_s), "waiting for heartbeats")
     await watched(wait_for_positions(gcs, sysids, timeout_s=POSITION_TIMEOUT_S), "waiting for positions")
     note(f"fleet up: {len(sysids)} vessel(s) heard in {time.monotonic() - started:.1f} s")
+    if fleet_id is not None:
+        await watched(check_fleet(gcs, sysids, fleet_id=fleet_id), "checking the fleet's identity")
     mission = scenario_mission(scenario)
     await watched(gcs.upload_mission(leader, mission), "uploading the mission")
     note(f"mission of {len(mission)} items accepted by leader {leader}")
@@ -232,24 +269,37 @@ async def fly_scenario(
                                              if followers else ""))
 
     last_seq = len(mission) - 1
+    goal_xy_m = tuple(scenario.mission.waypoints_xy_m[-1])
+    doubted = False  # said once: the leader claims completion, the ground truth does not agree
     while True:
         if on_tick is not None:
             on_tick()
         lead = gcs.vessels.get(leader)
         if ground.mission_complete(lead, last_seq=last_seq):
-            return Outcome(completed=True, reason="mission complete: the leader reached its last waypoint")
+            at_goal, distance_m = (True, None) if trajectory_path is None else leader_at_goal(
+                trajectory_path, sysid=leader, goal_xy_m=goal_xy_m, radius_m=scenario.mission.acceptance_radius_m)
+            if at_goal:
+                return Outcome(completed=True, reason="mission complete: the leader reached its last waypoint")
+            if not doubted:
+                doubted = True
+                where = "no position" if distance_m is None else f"the leader {distance_m:.0f} m from it"
+                note(f"the leader reports the mission complete, but the simulator has {where}: watching on")
         sim_times = [v.time_s for v in gcs.vessels.values() if v.time_s is not None]
         if sim_times and max(sim_times) > scenario.mission.time_limit_s:
             return Outcome(completed=False, reason=f"time limit: {scenario.mission.time_limit_s:g} s of "
                                                    "simulation time passed")
         if time.monotonic() - started > timeout_s:
             return Outcome(completed=False, reason=f"timed out after {timeout_s:g} s (wall)")
-        if processes is not None and processes.exited():
+        if supervisor is not None:
+            death = supervisor.check(time_s=max(sim_times, default=None))
+            if death is not None:
+                return Outcome(completed=False, reason=death.reason)
+        elif processes is not None and processes.exited():
             name, status = processes.exited()[0]
             return Outcome(completed=False, reason=f"{name} exited with status {status}: "
                                                    f"{processes.log_tail(name)}")
         alive = set(gcs.alive())
-        lost = [s for s in sysids if s not in alive]
+        lost = [s for s in sysids if s not in alive and not (supervisor is not None and supervisor.restarting(s))]
         if lost:
             return Outcome(completed=False, reason=f"vessel(s) {', '.join(map(str, lost))} lost: no heartbeat "
                                                    f"for {gcs.params.vessel_lost_s:g} s")
@@ -343,8 +393,12 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
     if view is not None:
         view.set_geometry(ViewGeometry.of(leader=scenario.leader.sysid, mission=scenario_mission(scenario),
                                           scenario=scenario))
+    fleet_id = new_fleet_id()
     processes = FleetProcesses(scenario_path=options.scenario_path, scenario=scenario, ports=ports,
-                               out_dir=out_dir, speedup=options.speedup, mqtt_url=options.mqtt_url)
+                               out_dir=out_dir, speedup=options.speedup, mqtt_url=options.mqtt_url,
+                               fleet_id=fleet_id)
+    note = view.note if view is not None else print_line
+    supervisor = Supervisor(processes=processes, on_note=note)
     interrupted = False
     try:
         async with asyncio.TaskGroup() as tg:
@@ -356,7 +410,8 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
                 outcome = await fly_scenario(
                     gcs, scenario, processes=processes, timeout_s=timeout_s,
                     on_tick=(lambda: view.update(gcs)) if view is not None else None,
-                    on_note=view.note if view is not None else print_line)
+                    on_note=note, supervisor=supervisor, fleet_id=fleet_id,
+                    trajectory_path=out_dir / "trajectory.csv")
                 if view is not None:
                     view.update(gcs, force=True)
             except (GcsError, FleetError) as exc:
@@ -374,7 +429,8 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
         recorder.close()
     wall_time_s = time.monotonic() - wall_start
     metrics = write_report(scenario=scenario, out_dir=out_dir, completed=outcome.completed,
-                           wall_time_s=wall_time_s, plots=options.plots and not interrupted)
+                           wall_time_s=wall_time_s, plots=options.plots and not interrupted,
+                           restarts=[r.as_json() for r in supervisor.restarts])
     return RunResult(outcome=outcome, metrics=metrics, interrupted=interrupted)
 
 

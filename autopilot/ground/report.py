@@ -281,8 +281,10 @@ def build_metrics(
     completed: bool,
     wall_time_s: float,
     leader_path: Mapping[str, Any] | None = None,
+    restarts: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """The contract's metrics of a finished run, from the files in ``out_dir``."""
+    """The contract's metrics of a finished run, from the files in ``out_dir``; with
+    ``restarts`` (the launcher's supervised restarts, ``{sysid, t_s}``) also the key ``restarts``."""
     tracks = read_trajectory(out_dir / TRAJECTORY_FILE) if (out_dir / TRAJECTORY_FILE).exists() else {}
     summary = _read_json(out_dir / SIM_SUMMARY_FILE)
     sim_events = read_jsonl(out_dir / SIM_EVENTS_FILE)
@@ -299,7 +301,7 @@ def build_metrics(
         final_errors[str(s)] = float(errors[-1]) if len(errors) else None
     collisions = [{"sysid": int(e["sysid"]), "with": str(e["with"]), "t_s": float(e["t_s"])}
                   for e in sim_events if e.get("kind") == "collision"]
-    return {
+    metrics = {
         "scenario": scenario.name,
         "completed": bool(completed),
         "sim_time_s": sim_time_s,
@@ -316,6 +318,9 @@ def build_metrics(
         "virtual_obstacles": virtual_obstacles(gcs_events),
         "leader_path": dict(leader_path) if leader_path is not None else leader_path_metrics(scenario),
     }
+    if restarts is not None:
+        metrics["restarts"] = [{"sysid": int(r["sysid"]), "t_s": r["t_s"]} for r in restarts]
+    return metrics
 
 
 def write_metrics(path: Path, metrics: Mapping[str, Any]) -> None:
@@ -476,10 +481,12 @@ def draw_formation_error(
 
 def write_report(
     *, scenario: Scenario, out_dir: Path, completed: bool, wall_time_s: float, plots: bool = True,
+    restarts: Sequence[Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Write metrics.json (and, with ``plots``, the two pictures) into ``out_dir``; returns the
     metrics."""
-    metrics = build_metrics(scenario=scenario, out_dir=out_dir, completed=completed, wall_time_s=wall_time_s)
+    metrics = build_metrics(scenario=scenario, out_dir=out_dir, completed=completed, wall_time_s=wall_time_s,
+                            restarts=restarts)
     write_metrics(out_dir / METRICS_FILE, metrics)
     if plots and (out_dir / TRAJECTORY_FILE).exists():
         tracks = read_trajectory(out_dir / TRAJECTORY_FILE)

@@ -317,6 +317,17 @@ class GroundStation(MissionTransfers):
                     continue
         raise NoResponse(f"vessel {sysid}: no COMMAND_ACK for {name} after {p.command_retries} retries")
 
+    async def request_message(self, sysid: int, message_id: int, reply_type: str, *,
+                              timeout_s: float) -> mavlink.MAVLink_message:
+        """REQUEST_MESSAGE ``message_id`` (MAV_CMD 512) and the ``reply_type`` message that
+        follows its COMMAND_ACK; raises :class:`NoResponse` if it does not come in ``timeout_s``."""
+        with self._subscribe(sysid, (reply_type,)) as queue:
+            await self.command(sysid, mavlink.MAV_CMD_REQUEST_MESSAGE, message_id)
+            try:
+                return await self._next_for_us(queue, timeout_s=timeout_s)
+            except TimeoutError:
+                raise NoResponse(f"vessel {sysid}: no {reply_type} within {timeout_s:g} s") from None
+
     async def arm(self, sysid: int, *, arm: bool = True) -> None:
         await self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
 

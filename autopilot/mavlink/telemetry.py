@@ -57,9 +57,10 @@ def home_position(*, lat_deg: float, lon_deg: float, xy_m: tuple[float, float], 
         0.0, 0.0, 0.0, int(time_s * 1e6))
 
 
-def autopilot_version(*, sysid: int) -> mavlink.MAVLink_message:
+def autopilot_version(*, sysid: int, uid: int = 0) -> mavlink.MAVLink_message:
+    """AUTOPILOT_VERSION; ``uid`` (uint64) is the fleet's identity (the launcher's fleet id, 0: none)."""
     return mavlink.MAVLink_autopilot_version_message(
-        CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, sysid)
+        CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid)
 
 
 def statustext_chunks(severity: int, text: str, *, chunk_id: int) -> list[mavlink.MAVLink_message]:

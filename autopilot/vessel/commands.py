@@ -75,7 +75,7 @@ class CommandService:
             mavlink.MAV_CMD_GET_HOME_POSITION: lambda out, p, now: (
                 mavlink.MAV_RESULT_ACCEPTED, self.core.telemetry.home_position(now)),
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda out, p, now: (
-                mavlink.MAV_RESULT_ACCEPTED, telemetry.autopilot_version(sysid=self.core.sysid)),
+                mavlink.MAV_RESULT_ACCEPTED, telemetry.autopilot_version(sysid=self.core.sysid, uid=self.core.fleet_id)),
         }
 
     def handle(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> None:

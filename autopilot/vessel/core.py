@@ -53,6 +53,7 @@ from autopilot.scenario import Scenario
 from autopilot.state import NavState, SectorScan
 from autopilot.vessel.commands import COMMAND_MESSAGES, CommandService
 from autopilot.vessel.failsafe import Failsafes
+from autopilot.vessel.flight_record import FlightRecorder
 from autopilot.vessel.missions import MissionService
 from autopilot.vessel.output import CoreOutput, Link, PeerId, To, Transmit
 from autopilot.vessel.parameters import PARAM_MESSAGES, ParameterService
@@ -78,6 +79,8 @@ class VesselStore(Protocol):
     def save_params(self, overrides: Mapping[str, float]) -> None: ...
     def load_mission(self) -> list[dict[str, Any]] | None: ...
     def save_mission(self, items: list[dict[str, Any]]) -> None: ...
+    def load_flight(self) -> dict[str, Any] | None: ...
+    def save_flight(self, record: Mapping[str, Any]) -> None: ...
 
 
 def plan_route(chart: Chart, request: PlanRequest, *, method: str,
@@ -113,11 +116,14 @@ class PlanJob:
 
 class VesselCore:
     """One vessel, sans I/O (see the module's docstring). ``ground_stations``: addresses that
-    always get telemetry (the launcher's ground-station port), besides those heard."""
+    always get telemetry (the launcher's ground-station port), besides those heard. ``fleet_id``:
+    the launcher's identity of its fleet, reported in AUTOPILOT_VERSION's ``uid`` (0: none).
+    ``resume``: resume the store's flight record, if any (a warm restart,
+    :mod:`autopilot.vessel.flight_record`); False: a new flight."""
 
     def __init__(self, *, scenario: Scenario, sysid: int, store: VesselStore,
-                 ground_stations: Sequence[Address] = ()) -> None:
-        self.scenario, self.sysid = scenario, sysid
+                 ground_stations: Sequence[Address] = (), fleet_id: int = 0, resume: bool = True) -> None:
+        self.scenario, self.sysid, self.fleet_id = scenario, sysid, fleet_id
         self.chart = scenario.chart
         self.parameters = ParameterService(self, scenario=scenario, store=store)
         self.helm = Helm(params=self.params, chart=self.chart, home_xy_m=scenario.vessel(sysid).xy_m)
@@ -133,6 +139,7 @@ class VesselCore:
         self.route_delivery = RouteDelivery(self, followers=followers) if followers else None
         self.route_receiver = (None if self.pilot.follower is None
                                else RouteReceiver(self, leader=scenario.leader.sysid))
+        self.flight = FlightRecorder(self, store=store, resume=resume)
         self.nav: NavState | None = None
         self.scan: SectorScan | None = None
         #: the throttle last commanded, [-1, 1] (VFR_HUD)
@@ -163,7 +170,7 @@ class VesselCore:
         """The boot: warnings about the state directory as STATUSTEXT, the first heartbeats."""
         out = CoreOutput()
         self._boot(now)
-        for text in self.parameters.warnings + self.missions.warnings:
+        for text in self.parameters.warnings + self.missions.warnings + self.flight.warnings:
             self.announce(out, mavlink.MAV_SEVERITY_WARNING, text)
         self.send_heartbeats(out)
         return out
@@ -183,6 +190,7 @@ class VesselCore:
             self._on_gcs(out, message, addr, now)
         else:
             self._on_peer(out, message, addr, now)
+        self.flight.save_if_changed(out)
         return out
 
     def handle_timer(self, now: float) -> CoreOutput:
@@ -204,6 +212,7 @@ class VesselCore:
             self._next_sim_heartbeat_s = nxt + SIM_HEARTBEAT_PERIOD_S if now - nxt < SIM_HEARTBEAT_PERIOD_S \
                 else now + SIM_HEARTBEAT_PERIOD_S
             out.send(Link.SIM, self.telemetry.heartbeat(), To.SIMULATOR)
+        self.flight.save_if_changed(out)
         return out
 
     def next_timer(self) -> float | None:
@@ -237,6 +246,7 @@ class VesselCore:
             if self.route_delivery is not None:
                 self.route_delivery.new_route(out, route, now)
         self.handle_helm_events(out, self.helm.take_events(), now)
+        self.flight.save_if_changed(out)
         return out
 
     # -- for the services ------------------------------------------------------------------------
@@ -296,6 +306,7 @@ class VesselCore:
                                                        throttle=step.throttle, armed=self.helm.armed), To.SIMULATOR)
         self.failsafes.state_received(out, time_usec=time_usec, now=now)
         self.handle_helm_events(out, step.events, now)
+        self.flight.resume_if_due(out, now)
         self.telemetry.send_due(out, clock="sim", clock_s=nav.time_s, time_s=nav.time_s, now=now)
         self.telemetry.send_peer_state(out, nav)
 

@@ -8,7 +8,9 @@ itself is durable.
 
 Files: ``mission.json`` (``{"version": 1, "items": [...]}``, the MAVLink mission items as
 received, item 0 home) and ``params.json`` (``{"version": 1, "params": {NAME: value}}``, only
-the values set with PARAM_SET; the defaults and the scenario's ``[params]`` come first).
+the values set with PARAM_SET; the defaults and the scenario's ``[params]`` come first) and
+``flight.json`` (``{"version": 1, "flight": {...}}``, what the vessel is doing:
+:class:`autopilot.vessel.flight_record.FlightRecord`).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from typing import Any
 FORMAT_VERSION = 1
 MISSION_FILE = "mission.json"
 PARAMS_FILE = "params.json"
+#: what the vessel is doing (autopilot.vessel.flight_record), for a warm restart
+FLIGHT_FILE = "flight.json"
 
 
 class StateFileError(ValueError):
@@ -106,3 +110,20 @@ class StateDir:
                 for k, v in params.items()):
             raise StateFileError(f"{self.params_path}: not a version-{FORMAT_VERSION} parameter file")
         return {k: float(v) for k, v in params.items()}
+
+    @property
+    def flight_path(self) -> Path:
+        return self.path / FLIGHT_FILE
+
+    def save_flight(self, record: Mapping[str, Any]) -> None:
+        atomic_write_json(self.flight_path, {"version": FORMAT_VERSION, "flight": dict(record)})
+
+    def load_flight(self) -> dict[str, Any] | None:
+        """The stored flight record, or None if there is no flight file."""
+        data = read_json(self.flight_path)
+        if data is None:
+            return None
+        if not isinstance(data, dict) or data.get("version") != FORMAT_VERSION or not isinstance(
+                data.get("flight"), dict):
+            raise StateFileError(f"{self.flight_path}: not a version-{FORMAT_VERSION} flight file")
+        return data["flight"]

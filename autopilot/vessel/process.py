@@ -60,6 +60,8 @@ class VesselOptions:
     ports: FleetPorts
     state_dir: Path
     tlog_path: Path | None = None
+    fleet_id: int = 0  # reported in AUTOPILOT_VERSION's uid (the launcher's fleet identity)
+    resume: bool = True  # resume the state directory's flight record (False: a new flight)
 
 
 def default_state_dir(scenario: Scenario, *, sysid: int, port_base: int) -> Path:
@@ -75,7 +77,8 @@ class VesselProcess:
         self.sysid = options.sysid
         self.ports = ports = options.ports
         self.core = VesselCore(scenario=options.scenario, sysid=self.sysid, store=StateDir(path=options.state_dir),
-                               ground_stations=[(ports.host, ports.gcs_output)])
+                               ground_stations=[(ports.host, ports.gcs_output)], fleet_id=options.fleet_id,
+                               resume=options.resume)
         self._fleet: list[Address] = [(ports.host, ports.vessel_peer(s)) for s in sorted(self.core.peer_sysids)]
         self._stop = asyncio.Event()
         self._exit_status = EXIT_OK

@@ -158,7 +158,7 @@ class Telemetry:
         if name == "HOME_POSITION":
             return self.home_position(now)
         if name == "AUTOPILOT_VERSION":
-            return telemetry.autopilot_version(sysid=core.sysid)
+            return telemetry.autopilot_version(sysid=core.sysid, uid=core.fleet_id)
         if name == "SLOT_ERR":
             error = core.pilot.slot_error_m
             return None if error is None else telemetry.named_value_float(
