@@ -71,7 +71,7 @@ LEADER_ONLY = """
 CONTRACT_METRICS = {
     "scenario", "completed", "sim_time_s", "wall_time_s", "realtime_factor", "collisions",
     "min_obstacle_clearance_m", "min_vessel_separation_m", "formation_converged_s", "formation_error_final_m",
-    "avoidance", "virtual_obstacles", "leader_path",
+    "avoidance", "virtual_obstacles", "leader_path", "restarts",
 }
 
 
@@ -171,7 +171,7 @@ def test_a_missing_scenario_is_exit_2(tmp_path):
     assert proc.returncode == 2 and "nope.toml: file not found" in proc.stderr
 
 
-def test_a_busy_ground_station_port_fails_before_starting(write_scenario, tmp_path, fleet_ports):
+def test_a_busy_ground_station_port_is_exit_2_before_starting(write_scenario, tmp_path, fleet_ports):
     path = write_scenario(LEADER_ONLY)
     holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     holder.bind(("127.0.0.1", fleet_ports.gcs_output))
@@ -180,7 +180,8 @@ def test_a_busy_ground_station_port_fails_before_starting(write_scenario, tmp_pa
                                          fleet_ports.port_base), capture_output=True, text=True, timeout=60)
     finally:
         holder.close()
-    assert proc.returncode == 1 and "another fleet" in proc.stderr
+    assert proc.returncode == 2 and "another fleet" in proc.stderr
+    assert f"port {fleet_ports.gcs_output} (the ground-station output)" in proc.stderr
     assert processes_mentioning(str(path)) == []
 
 
@@ -214,7 +215,8 @@ def test_an_interrupted_run_leaves_no_process_and_no_bound_port(write_scenario, 
         kill_leftovers(str(out))
 
 
-def test_a_dying_vessel_fails_the_run_and_the_rest_is_stopped(write_scenario, tmp_path, fleet_ports):
+def test_a_dying_simulator_fails_the_run_and_the_rest_is_stopped(write_scenario, tmp_path, fleet_ports):
+    """(A dying vessel is restarted: tests/test_supervision.py.)"""
     path = write_scenario(LEADER_AND_FOLLOWER)
     out = tmp_path / "out"
     proc = subprocess.Popen(fleetpilot("run", path, "--out", out, "--port-base", fleet_ports.port_base,
@@ -223,11 +225,11 @@ def test_a_dying_vessel_fails_the_run_and_the_rest_is_stopped(write_scenario, tm
     seen: list[str] = []
     try:
         wait_for_line(proc, "started: leader 1 AUTO", timeout_s=120, seen=seen)
-        victim = next(pid for pid, cmd in processes_mentioning(str(out)) if "--sysid 2" in cmd)
+        victim = next(pid for pid, cmd in processes_mentioning(str(out)) if " -m autopilot sim " in cmd)
         os.kill(victim, signal.SIGKILL)
         rest, _ = proc.communicate(timeout=60)
         assert proc.returncode == 1
-        assert "FAILED: vessel-2 exited with status -9" in rest
+        assert "FAILED: sim exited with status -9" in rest
         assert processes_mentioning(str(out)) == [] and bound_ports(fleet_ports, [1, 2]) == []
     finally:
         stop(proc)
