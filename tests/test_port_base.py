@@ -53,10 +53,8 @@ def test_fleet_ids_are_hex_and_a_foreign_vessel_is_refused():
             return SimpleNamespace(uid=self.uids[sysid])
 
     asyncio.run(check_fleet(Station({1: 7, 2: 7}), [1, 2], fleet_id=7))
-    with pytest.raises(ExceptionGroup) as caught:
+    with pytest.raises(ForeignFleet, match="vessel 2 belongs to another fleet"):
         asyncio.run(check_fleet(Station({1: 7, 2: 8}), [1, 2], fleet_id=7))
-    [foreign] = caught.value.exceptions
-    assert isinstance(foreign, ForeignFleet) and "vessel 2 belongs to another fleet" in str(foreign)
 
 
 @pytest.mark.e2e

@@ -8,7 +8,6 @@ is never flown by this launcher.
 
 from __future__ import annotations
 
-import asyncio
 import secrets
 from collections.abc import Sequence
 
@@ -45,13 +44,9 @@ async def check_fleet(gcs, sysids: Sequence[int], *, fleet_id: int, timeout_s: f
     """Every vessel of ``sysids`` reports ``fleet_id`` in AUTOPILOT_VERSION's uid; raises
     :class:`ForeignFleet` naming the first that does not (or :class:`NoResponse`)."""
 
-    async def one(sysid: int) -> None:
+    for sysid in sysids:  # one at a time: the first stranger is the error (a few ms per vessel)
         msg = await gcs.request_message(sysid, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, "AUTOPILOT_VERSION",
                                         timeout_s=timeout_s)
         if int(msg.uid) != fleet_id:
             raise ForeignFleet(f"vessel {sysid} belongs to another fleet (fleet id {format_fleet_id(int(msg.uid))}, "
                                f"this launch's {format_fleet_id(fleet_id)}): nothing sent to it")
-
-    async with asyncio.TaskGroup() as tg:
-        for s in sysids:
-            tg.create_task(one(s), name=f"identity-{s}")
