@@ -29,6 +29,10 @@ def test_the_latest_row_of_a_vessel_is_read_from_the_tail(tmp_path):
     assert leader_at_goal(path, sysid=2, goal_xy_m=(29992.0, -2960.0), radius_m=40.0) == (True, pytest.approx(39.0))
     assert leader_at_goal(path, sysid=2, goal_xy_m=(0.0, 0.0), radius_m=40.0)[0] is False
     assert leader_at_goal(path, sysid=7, goal_xy_m=(0.0, 0.0), radius_m=40.0) == (False, None)
+    # came within the radius 20 s before its latest row (then coasted on): arrived; 40 s: not
+    assert leader_at_goal(path, sysid=1, goal_xy_m=(29791.0, -2979.0), radius_m=1.0) == (
+        True, pytest.approx(math.hypot(200.0, 20.0)))
+    assert leader_at_goal(path, sysid=1, goal_xy_m=(29591.0, -2959.0), radius_m=1.0)[0] is False
 
 
 @pytest.mark.e2e
