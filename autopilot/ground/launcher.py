@@ -11,9 +11,10 @@ error, Ctrl-C or SIGTERM anywhere leaves no orphan process and no bound port.
 uses (:mod:`autopilot.ground.station`): wait for every vessel's heartbeat on the ground-station output port
 (bounded), wait until each knows its position, upload the scenario's mission to the leader, arm
 every vessel, start (leader AUTO + MISSION_START, followers FOLLOW), then watch until the
-mission ends (the leader reached its last waypoint and holds), the scenario's ``time_limit_s``
-of simulation time passes (the vessels' ``time_boot_ms``), the wall-clock timeout passes, or a
-process dies.
+mission ends (the leader reached its last waypoint and holds, and the simulator's ground truth
+agrees: :mod:`autopilot.ground.ground_truth`), the scenario's ``time_limit_s`` of simulation time
+passes (the vessels' ``time_boot_ms``), the wall-clock timeout passes, or a process dies for good
+(a vessel process is restarted: :mod:`autopilot.ground.supervisor`).
 
 :func:`run_fleet` puts the two together for ``fleetpilot run`` and writes the outputs
 (:mod:`autopilot.ground.report`).
@@ -37,8 +38,8 @@ from typing import TextIO
 
 from autopilot.ground.fleet_identity import check_fleet, format_fleet_id, new_fleet_id
 from autopilot.ground.ground_truth import leader_at_goal
-from autopilot.ground.supervisor import Supervisor
 from autopilot.ground.lifeline import child_environment
+from autopilot.ground.supervisor import Supervisor
 from autopilot.ports import FleetPorts
 from autopilot.scenario import Scenario
 
@@ -129,9 +130,8 @@ class FleetProcesses:
         (:meth:`respawn`) has not."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         for name, argv in self.commands():
-            self.children.append(self._spawn(name, argv + (["--fresh"] if name.startswith("vessel-") else []),
-                                             log_mode="w"))
-            self.children[-1].argv = argv
+            fresh = ("--fresh",) if name.startswith("vessel-") else ()
+            self.children.append(self._spawn(name, argv, log_mode="w", first_start_args=fresh))
 
     def respawn(self, child: _Child) -> None:
         """Start a process that ended again, with the same command (its log appended to)."""
@@ -139,10 +139,10 @@ class FleetProcesses:
         again = self._spawn(child.name, child.argv, log_mode="a")
         child.popen, child.log = again.popen, again.log
 
-    def _spawn(self, name: str, argv: list[str], *, log_mode: str) -> _Child:
+    def _spawn(self, name: str, argv: list[str], *, log_mode: str, first_start_args: tuple[str, ...] = ()) -> _Child:
         log = open(self.out_dir / f"{name}.log", log_mode, encoding="utf-8")
         try:
-            popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+            popen = subprocess.Popen([*argv, *first_start_args], stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                                      start_new_session=True, env=child_environment())
         except BaseException:
             log.close()

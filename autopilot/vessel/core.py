@@ -29,6 +29,8 @@ What the vessel does, by link:
 The vessel's clock (:meth:`VesselCore.vessel_time_s`) is simulation time (HIL ``time_usec``)
 while states come within ``SIM_TIMEOUT_S``, else host time since :meth:`VesselCore.start`;
 telemetry rates and ``time_boot_ms`` use it. Failsafes: :mod:`autopilot.vessel.failsafe`.
+What the vessel is doing is kept in the store on every change and resumed after a restart
+(:mod:`autopilot.vessel.flight_record`).
 """
 
 from __future__ import annotations
