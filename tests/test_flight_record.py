@@ -107,9 +107,45 @@ def test_a_new_flight_resumes_nothing_and_a_damaged_record_is_a_warning(scenario
     assert damaged.helm.mode == Mode.HOLD and not damaged.helm.armed
 
 
+@pytest.mark.parametrize("stored", [
+    [], None, "AUTO", {"mode": 10}, {"mode": 10, "armed": True, "current_seq": 2, "mission_complete": False,
+                                     "home_xy_m": [10 ** 400, 0]},
+    {"mode": 10, "armed": True, "current_seq": 2.5, "mission_complete": False, "home_xy_m": [0, 0]},
+    {"mode": 10, "armed": True, "current_seq": 1, "mission_complete": False, "home_xy_m": [0, 0],
+     "leader_route_xy_m": {"a": 1}},
+    {"mode": 10, "armed": True, "current_seq": 1, "mission_complete": False, "home_xy_m": ["nan", 0]},
+], ids=["list", "null", "string", "partial", "huge", "float-seq", "dict-route", "nan"])
+def test_any_stored_record_that_is_not_one_is_a_warning_never_a_crash(scenario, stored):
+    store = MemoryStore()
+    store.flight = stored
+    core = VesselCore(scenario=scenario, sysid=FOLLOWER, store=store)
+    if stored is None:
+        assert core.flight.warnings == []
+        return
+    assert len(core.flight.warnings) == 1 and core.flight.warnings[0].startswith("Stored flight unreadable")
+    core.start(0.0)
+    core.receive(Link.SIM, hil(1.0), SIM_ADDR, 0.1)
+    assert core.helm.mode == Mode.HOLD and not core.helm.armed
+
+
 def test_the_fleet_id_is_the_autopilot_version_uid(scenario):
     core = VesselCore(scenario=scenario, sysid=LEADER, store=MemoryStore(), fleet_id=0x1234_5678_9ABC_DEF0)
     core.start(0.0)
     out = core.receive(Link.GCS, command(mavlink.MAV_CMD_REQUEST_MESSAGE, 148), GCS_ADDR, 0.1)
     [version] = [t.message for t in out.transmits if t.message.get_type() == "AUTOPILOT_VERSION"]
     assert version.uid == 0x1234_5678_9ABC_DEF0
+
+
+def test_the_state_directory_keeps_the_record_in_flight_json(tmp_path):
+    from autopilot.vessel.persist import StateDir, StateFileError
+
+    state = StateDir(path=tmp_path / "vessel-2")
+    assert state.load_flight() is None
+    record = FlightRecord(mode=Mode.FOLLOW, armed=True, current_seq=0, mission_complete=False, home_xy_m=(1.0, 2.0),
+                          leader_route_xy_m=((0.0, 0.0), (700.0, 0.0)), slot_fwd_stbd_m=(-130.0, 75.0))
+    state.save_flight(record.to_json())
+    assert FlightRecord.from_json(state.load_flight()) == record
+    assert [p.name for p in state.path.iterdir()] == ["flight.json"]  # no temporary file left
+    state.flight_path.write_text('{"version": 7, "flight": {}}')
+    with pytest.raises(StateFileError, match="not a version-1 flight file"):
+        state.load_flight()

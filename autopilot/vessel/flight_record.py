@@ -63,7 +63,8 @@ class FlightRecord:
 
     @classmethod
     def from_json(cls, data: Any) -> "FlightRecord":
-        """The record of :meth:`to_json`; ValueError, TypeError or KeyError if it is not one."""
+        """The record of :meth:`to_json`; ValueError, TypeError, KeyError or OverflowError if
+        it is not one."""
         if not isinstance(data, dict):
             raise TypeError("not an object")
         seq = data["current_seq"]
@@ -94,7 +95,7 @@ class FlightRecorder:
             data = store.load_flight()
             if data is not None:
                 self.resume = self._saved = FlightRecord.from_json(data)
-        except (StateFileError, KeyError, TypeError, ValueError) as exc:
+        except (StateFileError, KeyError, TypeError, ValueError, ArithmeticError) as exc:
             self.warnings.append(f"Stored flight unreadable: {exc}"[:200])
 
     def snapshot(self) -> FlightRecord:
