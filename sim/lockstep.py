@@ -57,15 +57,12 @@ from typing import Any, TextIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
+from autopilot.mavlink.hil import (SIM_COMPID, SIM_SYSID, decode_actuators, hil_state_args, obstacle_distance_args,
+                                  time_usec_of)
 from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.mavlink.modes import mode_name
 from autopilot.ports import FleetPorts
 from sim.world import EventLog, TrajectoryWriter, World
-
-#: The simulator's MAVLink identity: a system id no vessel uses, component 1.
-SIM_SYSID = 250
-SIM_COMPID = 1
 
 
 @dataclass(frozen=True, kw_only=True)

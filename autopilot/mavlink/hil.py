@@ -29,6 +29,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.geo import GeoOrigin, wrap_pi
 from autopilot.state import NavState, SectorScan
 
+#: The simulator's MAVLink identity on the HIL link (the vessels accept state only from it).
+SIM_SYSID = 250
+SIM_COMPID = 1
 RUDDER_INDEX = 2
 THROTTLE_INDEX = 3
 SECTOR_COUNT = 72

@@ -55,10 +55,11 @@ class MissionItemInt:
     @classmethod
     def from_message(cls, msg: mavlink.MAVLink_message) -> "MissionItemInt":
         """From MISSION_ITEM_INT or (legacy, float degrees) MISSION_ITEM; raises
-        ValueError for a non-finite position."""
+        :class:`NonFiniteField` for NaN or infinity in any of params 1-4, x, y, z."""
+        for index, name in enumerate(FLOAT_FIELDS, start=1):
+            if not math.isfinite(getattr(msg, name)):
+                raise NonFiniteField(index, f"item {msg.seq}: {name} is not a finite number")
         if msg.get_type() == "MISSION_ITEM":
-            if not (math.isfinite(msg.x) and math.isfinite(msg.y)):
-                raise NonFinitePosition(f"item {msg.seq}: position is not a number")
             x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
         else:
             x, y = int(msg.x), int(msg.y)
@@ -88,8 +89,18 @@ class MissionItemInt:
             self.lon_deg, self.z, mission_type)
 
 
-class NonFinitePosition(ValueError):
-    """A legacy MISSION_ITEM whose latitude or longitude is NaN or infinite."""
+#: A mission item's fields in MAV_MISSION_INVALID_PARAM1..7's order (x, y: the _INT's integers
+#: are always finite; the legacy MISSION_ITEM's floats may not be).
+FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "x", "y", "z")
+
+
+class NonFiniteField(ValueError):
+    """A mission item with NaN or infinity in a field: ``index`` 1-7 is its place in
+    :data:`FLOAT_FIELDS` (MAV_MISSION_INVALID_PARAM<index>)."""
+
+    def __init__(self, index: int, reason: str) -> None:
+        super().__init__(reason)
+        self.index = index
 
 
 def home_item(*, lat_deg: float, lon_deg: float) -> MissionItemInt:

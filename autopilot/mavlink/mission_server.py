@@ -29,8 +29,13 @@ Refusals, each with a STATUSTEXT saying why:
 | a frame other than GLOBAL(_INT) / GLOBAL_RELATIVE_ALT(_INT) | UNSUPPORTED_FRAME |
 | latitude off the chart, or any waypoint on land | INVALID_PARAM5_X (x is latitude) |
 | longitude off the chart | INVALID_PARAM6_Y (y is longitude) |
+| NaN or infinity in param1-4, x, y or z | INVALID_PARAM1..4, INVALID_PARAM5_X, INVALID_PARAM6_Y, INVALID_PARAM7 |
 | an item out of sequence that cannot be re-requested | INVALID_SEQUENCE |
-| an upload from a second client while one runs | DENIED |
+| an upload from a second client while one runs and its client spoke within ITEM_TIMEOUT_S | DENIED |
+
+A client silent for :data:`ITEM_TIMEOUT_S` (the protocol's own item timeout) no longer holds
+the upload: another client's MISSION_COUNT then takes it over, and the silent one is told
+``MAV_MISSION_OPERATION_CANCELLED``.
 
 Positions: ``x``/``y`` as degE7 integers (the _INT convention) inside; the legacy float
 messages are converted at this boundary.
@@ -50,7 +55,7 @@ from typing import Protocol
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.link import Address
-from autopilot.mavlink.mission_items import MissionItemInt, NonFinitePosition
+from autopilot.mavlink.mission_items import MissionItemInt, NonFiniteField
 
 #: Items a mission may hold, home included.
 MAX_ITEMS = 500
@@ -59,6 +64,11 @@ ITEM_TIMEOUT_S = 1.5
 #: Re-sends before giving up (MAVLink: at most 5 retries).
 MAX_RETRIES = 5
 #: The messages of the mission protocol (what :meth:`MissionServer.handle` takes).
+#: MAV_MISSION_INVALID_PARAM1..7 (param1-4, x, y, z), by the field's place.
+INVALID_PARAM_RESULTS = (mavlink.MAV_MISSION_INVALID_PARAM1, mavlink.MAV_MISSION_INVALID_PARAM2,
+                         mavlink.MAV_MISSION_INVALID_PARAM3, mavlink.MAV_MISSION_INVALID_PARAM4,
+                         mavlink.MAV_MISSION_INVALID_PARAM5_X, mavlink.MAV_MISSION_INVALID_PARAM6_Y,
+                         mavlink.MAV_MISSION_INVALID_PARAM7)
 PROTOCOL_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
                                "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL", "MISSION_ACK"})
 
@@ -89,6 +99,8 @@ class _Upload:
     items: list[MissionItemInt] = field(default_factory=list)
     legacy: bool = False
     last_activity_s: float = 0.0
+    #: when the client last sent us something of this upload (host s)
+    heard_s: float = 0.0
     retries: int = 0
 
 
@@ -229,10 +241,18 @@ class MissionServer:
             self._ack(client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type=msg.mission_type)
             self._announce(mavlink.MAV_SEVERITY_WARNING, f"Mission type {msg.mission_type} unsupported")
             return
-        if self._upload is not None and self._upload.client != client:
-            self._ack(client, mavlink.MAV_MISSION_DENIED)
-            self._announce(mavlink.MAV_SEVERITY_WARNING, f"{self.name} upload refused: another upload in progress")
-            return
+        up = self._upload
+        if up is not None and up.client != client:
+            if now_s < up.heard_s + ITEM_TIMEOUT_S:
+                self._ack(client, mavlink.MAV_MISSION_DENIED)
+                self._announce(mavlink.MAV_SEVERITY_WARNING, f"{self.name} upload refused: another upload in progress")
+                return
+            # the other client has been silent for the item timeout: it no longer holds the upload
+            self._upload = None
+            self._ack(up.client, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+            self._announce(mavlink.MAV_SEVERITY_WARNING,
+                           f"{self.name} upload from system {up.client.sysid} silent for {ITEM_TIMEOUT_S:g} s: "
+                           f"taken over by system {client.sysid}")
         if msg.count > MAX_ITEMS:
             self._upload = None
             self._ack(client, mavlink.MAV_MISSION_NO_SPACE)
@@ -243,7 +263,7 @@ class MissionServer:
             self._upload = None
             self._finish(client, [])
             return
-        self._upload = _Upload(client=client, count=int(msg.count), last_activity_s=now_s)
+        self._upload = _Upload(client=client, count=int(msg.count), last_activity_s=now_s, heard_s=now_s)
         self._request(self._upload)
 
     def _on_item(self, msg, client: Client, now_s: float) -> None:
@@ -256,6 +276,7 @@ class MissionServer:
                 self._ack(client, mavlink.MAV_MISSION_ACCEPTED)  # our ACK was lost: say it again
             return
         up.legacy = msg.get_type() == "MISSION_ITEM"
+        up.heard_s = now_s
         if msg.seq != len(up.items):
             if msg.seq >= up.count:
                 self._upload = None
@@ -269,8 +290,8 @@ class MissionServer:
         try:
             try:
                 item = MissionItemInt.from_message(msg)
-            except NonFinitePosition as exc:
-                raise MissionRefusal(mavlink.MAV_MISSION_INVALID_PARAM5_X, str(exc)) from None
+            except NonFiniteField as exc:
+                raise MissionRefusal(INVALID_PARAM_RESULTS[exc.index - 1], str(exc)) from None
             self.rules.check_item(item)
         except MissionRefusal as refusal:
             self._upload = None

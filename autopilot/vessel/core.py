@@ -17,7 +17,9 @@ What the vessel does, by link:
   answered, first in the same output, by exactly one HIL_ACTUATOR_CONTROLS with the same
   ``time_usec`` (the lockstep); a state with non-finite fields is counted
   (:attr:`VesselCore.invalid_states`) and answered with neutral controls. OBSTACLE_DISTANCE is
-  the sensor's scan. A HEARTBEAT goes to the simulator at start, at 1 Hz and on mode changes.
+  the sensor's scan. Both pass :mod:`autopilot.vessel.sim_link`'s gate first (the simulator's
+  identity, its learned address, plausible stamps): a frame it drops is counted, not answered,
+  and the first drop of each kind is a STATUSTEXT. A HEARTBEAT goes to the simulator at start, at 1 Hz and on mode changes.
 - **ground stations**: the mission protocol (:mod:`autopilot.vessel.missions`), commands
   (:mod:`autopilot.vessel.commands`), parameters (:mod:`autopilot.vessel.parameters`);
   telemetry and STATUSTEXT to every ground station (:mod:`autopilot.vessel.streams`).
@@ -59,6 +61,7 @@ from autopilot.vessel.parameters import PARAM_MESSAGES, ParameterService
 from autopilot.vessel.params import Params
 from autopilot.vessel.pilot import Pilot
 from autopilot.vessel.route_delivery import RouteDelivery, RouteReceiver
+from autopilot.vessel.sim_link import SimLinkGate, SimLinkLimits
 from autopilot.vessel.streams import GroundStations, Telemetry
 
 __all__ = ["CoreOutput", "Link", "PeerId", "PlanJob", "To", "Transmit", "VesselCore", "VesselStore", "plan_route"]
@@ -138,6 +141,7 @@ class VesselCore:
         #: the throttle last commanded, [-1, 1] (VFR_HUD)
         self.throttle = 0.0
         self.invalid_states = 0
+        self.sim_link = SimLinkGate(SimLinkLimits(step_max_s=scenario.sim.step_s))
         self.invalid_peer_messages = 0
         self._boot_s: float | None = None
         self._next_sim_heartbeat_s: float | None = None
@@ -175,6 +179,9 @@ class VesselCore:
             self._boot(now)
         if link is Link.SIM:
             mtype = message.get_type()
+            if mtype in ("HIL_STATE_QUATERNION", "OBSTACLE_DISTANCE") and not self._sim_frame_admitted(
+                    out, message, addr, now):
+                return out
             if mtype == "HIL_STATE_QUATERNION":
                 self._on_hil_state(out, message, now)
             elif mtype == "OBSTACLE_DISTANCE":
@@ -279,6 +286,20 @@ class VesselCore:
     def _boot(self, now: float) -> None:
         self._boot_s = now
         self._next_sim_heartbeat_s = now + SIM_HEARTBEAT_PERIOD_S
+
+    def _sim_frame_admitted(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> bool:
+        """The simulator-link gate (:mod:`autopilot.vessel.sim_link`); the first drop of each
+        kind is reported."""
+        is_state = msg.get_type() == "HIL_STATE_QUATERNION"
+        drop = self.sim_link.admit(src_sysid=msg.get_srcSystem(), src_compid=msg.get_srcComponent(), addr=addr,
+                                   time_s=msg.time_usec * 1e-6, link_live=self.failsafes.sim_live(now),
+                                   is_state=is_state)
+        if drop is None:
+            return True
+        if self.sim_link.dropped[drop] == 1:
+            self.announce(out, mavlink.MAV_SEVERITY_WARNING, f"Simulator link: dropped a frame {drop.value} "
+                                                             f"(from {addr[0]}:{addr[1]}); further ones are counted")
+        return False
 
     def _on_hil_state(self, out: CoreOutput, msg: mavlink.MAVLink_message, now: float) -> None:
         time_usec = int(msg.time_usec)

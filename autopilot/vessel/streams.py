@@ -9,7 +9,9 @@ which and restarts its deadlines when it changes. The peer stream (this vessel's
 GLOBAL_POSITION_INT to every other vessel) runs at :data:`PEER_PERIOD_S` of simulation time.
 
 Ground stations (:class:`GroundStations`): the fixed addresses the adapter gives (the launcher's
-ground-station port), plus every address heard in the last :data:`GCS_ADDRESS_TTL_S`.
+ground-station port), plus every address heard in the last :data:`GCS_ADDRESS_TTL_S`, at most
+:data:`MAX_HEARD_GROUND_STATIONS` of them (the least recently heard is dropped first, so a flood
+of spoofed sources cannot make the vessel send to an unbounded list).
 
 The messages themselves are built by :mod:`autopilot.mavlink.telemetry` and
 :mod:`autopilot.mavlink.position` from the vessel's SI state.
@@ -47,6 +49,8 @@ STREAM_PERIODS_S = {
 PEER_PERIOD_S = 0.2
 #: A ground-station address keeps receiving telemetry this long after it last spoke (host s).
 GCS_ADDRESS_TTL_S = 30.0
+#: Most heard ground-station addresses kept at once (the fixed ones come on top).
+MAX_HEARD_GROUND_STATIONS = 8
 #: MAV_CMD_REQUEST_MESSAGE: the message ids this vessel sends on request, by stream name.
 REQUESTABLE = {0: "HEARTBEAT", 1: "SYS_STATUS", 33: "GLOBAL_POSITION_INT", 30: "ATTITUDE", 74: "VFR_HUD",
                42: "MISSION_CURRENT", 242: "HOME_POSITION", 148: "AUTOPILOT_VERSION"}
@@ -84,24 +88,32 @@ class StreamSchedule:
 
 
 class GroundStations:
-    """Where telemetry goes: the fixed addresses and those heard within ``ttl_s``.
-    :attr:`addresses` is kept sorted and current (a cheap read on the hot path)."""
+    """Where telemetry goes: the fixed addresses and those heard within ``ttl_s``, at most
+    ``max_heard`` heard ones (least recently heard out first). :attr:`addresses` is kept sorted
+    and current (a cheap read on the hot path)."""
 
-    def __init__(self, fixed: Sequence[Address] = (), *, ttl_s: float = GCS_ADDRESS_TTL_S) -> None:
+    def __init__(self, fixed: Sequence[Address] = (), *, ttl_s: float = GCS_ADDRESS_TTL_S,
+                 max_heard: int = MAX_HEARD_GROUND_STATIONS) -> None:
         self._fixed = frozenset(fixed)
+        #: heard address -> when, in the order last heard (oldest first)
         self._heard_s: dict[Address, float] = {}
         self.ttl_s = ttl_s
+        self.max_heard = max_heard
         self.addresses: list[Address] = sorted(self._fixed)
 
     def heard(self, addr: Address, now: float) -> None:
-        new = addr not in self._heard_s
-        self._heard_s[addr] = now
+        if addr in self._fixed:
+            return
+        new = self._heard_s.pop(addr, None) is None
+        self._heard_s[addr] = now  # re-inserted last: the dict's order is least recently heard first
         if new:
+            while len(self._heard_s) > self.max_heard:
+                del self._heard_s[next(iter(self._heard_s))]
             self._refresh()
 
     def next_timer(self) -> float | None:
         """When the oldest heard address expires (None: none heard)."""
-        return min(self._heard_s.values()) + self.ttl_s if self._heard_s else None
+        return next(iter(self._heard_s.values())) + self.ttl_s if self._heard_s else None
 
     def expire(self, now: float) -> None:
         old = [a for a, t in self._heard_s.items() if now >= t + self.ttl_s]
