@@ -1,10 +1,10 @@
 """Scenario files: the TOML of README.md's "Scenario files" loaded into immutable, typed configuration.
 
-Every key is checked: an unknown key, a wrong type, a value out of range, a missing leader, two
-vessels with one sysid, a ``listens_to`` edge to a vessel that does not exist, a follower with
-no path to the leader, a chart that is missing or not an image, a start, waypoint or obstacle
-on land or off the chart. Each problem raises :class:`ScenarioError`, whose text is one line
-naming the file, the key and the problem, so the CLI can print it and exit 2.
+Every key is checked: an unknown key, a wrong type, a value out of its range or a grid too large
+(:mod:`autopilot.scenario_limits`), a missing leader, two vessels with one sysid, a ``listens_to``
+edge to a vessel that does not exist, a follower with no path to the leader, a chart that is
+missing or not an image, a start, waypoint or obstacle on land or off the chart. Each raises
+:class:`ScenarioError`: one line naming the file, the key and the problem (the CLI's exit 2).
 
 SI inside: the file's ``speed_kn`` and ``course_deg`` become ``speed_mps`` and ``course_rad``
 (clockwise from north). Positions are local metres, x east, y north, from ``world.origin``.
@@ -21,6 +21,7 @@ from typing import Any, Protocol
 
 from autopilot.navigation.chart import Chart, ChartError
 from autopilot.geo import GeoOrigin
+from autopilot import scenario_limits as lim
 from autopilot.units import KNOT_MPS
 
 #: Margin of water around everything named in a scenario with no chart file, metres.
@@ -210,11 +211,11 @@ class _Table:
             raise self.error(k, f"must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
         return value
 
-    def point(self, k: str, default: Any = _MISSING) -> Any:
+    def point(self, k: str, default: Any = _MISSING, *, bound: float = lim.MAX_COORD_M) -> Any:
         value = self.raw(k, default)
         if value is default and default is not _MISSING:
             return value
-        return _as_point(self.error, k, value)
+        return _as_point(self.error, k, value, bound=bound)
 
     def table(self, k: str, *, required: bool = False) -> "_Table":
         value = self.raw(k, _MISSING if required else {})
@@ -245,19 +246,19 @@ def _as_number(error, k, value, *, lo=None, hi=None, lo_open=False) -> float:
     return value
 
 
-def _as_point(error, k, value) -> tuple[float, float]:
+def _as_point(error, k, value, *, bound: float = lim.MAX_COORD_M) -> tuple[float, float]:
     if not isinstance(value, list) or len(value) != 2:
-        raise error(k, f"must be an array of two numbers [x_east_m, y_north_m], got {value!r}")
-    return (_as_number(error, k, value[0]), _as_number(error, k, value[1]))
+        raise error(k, f"must be an array of two numbers [x_east_m, y_north_m], got {value!r}"[:200])
+    return (_as_number(error, k, value[0], lo=-bound, hi=bound), _as_number(error, k, value[1], lo=-bound, hi=bound))
 
 
 def _sysid_key(table: _Table, k: str) -> int:
     try:
         sysid = int(k)
     except ValueError:
-        raise table.error(k, "must be a vessel sysid (an integer 1-255)") from None
-    if not 1 <= sysid <= 255:
-        raise table.error(k, "must be a vessel sysid (an integer 1-255)")
+        raise table.error(k, f"must be a vessel sysid (an integer {lim.MIN_SYSID}-{lim.MAX_SYSID})") from None
+    if not lim.MIN_SYSID <= sysid <= lim.MAX_SYSID:
+        raise table.error(k, f"must be a vessel sysid (an integer {lim.MIN_SYSID}-{lim.MAX_SYSID})")
     return sysid
 
 
@@ -286,7 +287,7 @@ def parse_scenario(data: dict[str, Any], *, path: Path) -> Scenario:
     world = _read_world(top.table("world", required=True), path)
     obstacles = _read_obstacles(top, path)
     sensing_t = top.table("sensing")
-    sensing = SensingConfig(range_m=sensing_t.number("range_m", 200.0, lo=0.0, lo_open=True))
+    sensing = SensingConfig(range_m=sensing_t.number("range_m", 200.0, lo=0.0, lo_open=True, hi=lim.MAX_SENSOR_RANGE_M))
     sensing_t.finish()
     vessels = _read_vessels(top, path)
     formation = _read_formation(top.table("formation"), vessels)
@@ -294,7 +295,7 @@ def parse_scenario(data: dict[str, Any], *, path: Path) -> Scenario:
     sim_t = top.table("sim")
     sim = SimConfig(
         step_s=sim_t.number("step_s", 0.1, lo=0.001, hi=1.0),
-        seed=sim_t.integer("seed", 0, lo=0),
+        seed=sim_t.integer("seed", 0, lo=0, hi=lim.MAX_SEED),
     )
     sim_t.finish()
     params_t = top.table("params")
@@ -302,7 +303,7 @@ def parse_scenario(data: dict[str, Any], *, path: Path) -> Scenario:
     params_t.finish()
     top.finish()
 
-    chart = _load_chart(world, path, vessels, mission, obstacles)
+    chart = _load_chart(world, path, vessels, mission, obstacles, range_m=sensing.range_m)
     _check_on_water(path, chart, vessels, mission, obstacles)
     return Scenario(
         name=name, path=path, world=world, chart=chart, obstacles=obstacles, sensing=sensing,
@@ -322,9 +323,9 @@ def _read_world(t: _Table, path: Path) -> WorldConfig:
     world = WorldConfig(
         origin=origin,
         chart_path=chart_path,
-        chart_cell_m=t.number("chart_cell_m", 50.0 if chart_name else OPEN_WATER_CELL_M, lo=0.0, lo_open=True),
+        chart_cell_m=t.number("chart_cell_m", 50.0 if chart_name else OPEN_WATER_CELL_M, lo=lim.MIN_CELL_M, hi=lim.MAX_CELL_M),
         chart_origin_xy_m=t.point("chart_origin_xy_m", (0.0, 0.0)),
-        current_mps=t.point("current_mps", (0.0, 0.0)),
+        current_mps=t.point("current_mps", (0.0, 0.0), bound=lim.MAX_CURRENT_MPS),
     )
     t.finish()
     return world
@@ -332,15 +333,16 @@ def _read_world(t: _Table, path: Path) -> WorldConfig:
 
 def _read_obstacles(top: _Table, path: Path) -> tuple[ObstacleConfig, ...]:
     items = top.raw("obstacles", [])
-    if not isinstance(items, list):
-        raise top.error("obstacles", f"must be an array of tables ([[obstacles]]), got {_type_name(items)}")
+    if not isinstance(items, list) or len(items) > lim.MAX_OBSTACLES:
+        raise top.error("obstacles", f"must be an array of at most {lim.MAX_OBSTACLES} tables ([[obstacles]]), got "
+                                     + (_type_name(items) if not isinstance(items, list) else f"{len(items)}"))
     out = []
     for i, item in enumerate(items):
         t = _Table(path, f"obstacles[{i}]", item)
         out.append(ObstacleConfig(
             index=i + 1,
             xy_m=t.point("xy_m"),
-            collision_radius_m=t.number("collision_radius_m", lo=0.0, lo_open=True),
+            collision_radius_m=t.number("collision_radius_m", lo=0.0, lo_open=True, hi=lim.MAX_DISTANCE_M),
         ))
         t.finish()
     return tuple(out)
@@ -354,7 +356,7 @@ def _read_vessels(top: _Table, path: Path) -> tuple[VesselConfig, ...]:
     seen: dict[int, int] = {}
     for i, item in enumerate(items):
         t = _Table(path, f"vessels[{i}]", item)
-        sysid = t.integer("sysid", lo=1, hi=255)
+        sysid = t.integer("sysid", lo=lim.MIN_SYSID, hi=lim.MAX_SYSID)
         if sysid in seen:
             raise t.error("sysid", f"sysid {sysid} is already used by vessels[{seen[sysid]}]")
         seen[sysid] = i
@@ -362,7 +364,7 @@ def _read_vessels(top: _Table, path: Path) -> tuple[VesselConfig, ...]:
             sysid=sysid,
             role=t.string("role", "follower", choices=ROLES),
             xy_m=t.point("xy_m"),
-            speed_mps=t.number("speed_kn", 0.0, lo=0.0, hi=60.0) * KNOT_MPS,
+            speed_mps=t.number("speed_kn", 0.0, lo=0.0, hi=lim.MAX_SPEED_KN) * KNOT_MPS,
             course_rad=math.radians(t.number("course_deg", 0.0, lo=-360.0, hi=360.0)),
         ))
         t.finish()
@@ -432,8 +434,8 @@ def _read_formation(t: _Table, vessels: tuple[VesselConfig, ...]) -> FormationCo
     formation = FormationConfig(
         shape=t.string("shape", "V", choices=SHAPES),
         wing_angle_deg=t.number("wing_angle_deg", 60.0, lo=0.0, hi=180.0, lo_open=True),
-        spacing_m=t.number("spacing_m", 200.0, lo=0.0, lo_open=True),
-        tolerance_m=t.number("tolerance_m", 20.0, lo=0.0, lo_open=True),
+        spacing_m=t.number("spacing_m", 200.0, lo=0.0, lo_open=True, hi=lim.MAX_DISTANCE_M),
+        tolerance_m=t.number("tolerance_m", 20.0, lo=0.0, lo_open=True, hi=lim.MAX_DISTANCE_M),
         listens_to=listens_to,
         slots_fwd_stbd_m=slots,
     )
@@ -443,32 +445,38 @@ def _read_formation(t: _Table, vessels: tuple[VesselConfig, ...]) -> FormationCo
 
 def _read_mission(t: _Table) -> MissionConfig:
     wps = t.raw("waypoints_xy_m")
-    if not isinstance(wps, list) or not wps:
-        raise t.error("waypoints_xy_m", "must be a non-empty array of [x_east_m, y_north_m] points")
+    if not isinstance(wps, list) or not wps or len(wps) > lim.MAX_WAYPOINTS:
+        raise t.error("waypoints_xy_m", f"must be a non-empty array of at most {lim.MAX_WAYPOINTS} [x_east_m, y_north_m] points")
     waypoints = tuple(_as_point(t.error, f"waypoints_xy_m[{i}]", p) for i, p in enumerate(wps))
     safety = t.raw("safety_distance_m", None)
     mission = MissionConfig(
         waypoints_xy_m=waypoints,
         planner=t.string("planner", "fms", choices=PLANNERS),
         safety_distance_m=None if safety is None else _as_number(
-            t.error, "safety_distance_m", safety, lo=0.0, lo_open=True),
-        cruise_speed_mps=t.number("cruise_speed_kn", 15.0, lo=0.0, hi=60.0, lo_open=True) * KNOT_MPS,
-        acceptance_radius_m=t.number("acceptance_radius_m", 50.0, lo=0.0, lo_open=True),
-        time_limit_s=t.number("time_limit_s", 3600.0, lo=0.0, lo_open=True),
+            t.error, "safety_distance_m", safety, lo=0.0, lo_open=True, hi=lim.MAX_DISTANCE_M),
+        cruise_speed_mps=t.number("cruise_speed_kn", 15.0, lo=0.0, hi=lim.MAX_SPEED_KN, lo_open=True) * KNOT_MPS,
+        acceptance_radius_m=t.number("acceptance_radius_m", 50.0, lo=0.0, lo_open=True, hi=lim.MAX_DISTANCE_M),
+        time_limit_s=t.number("time_limit_s", 3600.0, lo=0.0, lo_open=True, hi=lim.MAX_TIME_LIMIT_S),
     )
     t.finish()
     return mission
 
 
-def _load_chart(world: WorldConfig, path: Path, vessels, mission, obstacles) -> Chart:
+def _load_chart(world: WorldConfig, path: Path, vessels, mission, obstacles, *, range_m: float) -> Chart:
+    def check_grid(key: str, nx: int, ny: int) -> None:
+        if (problem := lim.grid_problem(nx=nx, ny=ny, cell_m=world.chart_cell_m, range_m=range_m)) is not None:
+            raise ScenarioError(path, key, problem)
+
     if world.chart_path is not None:
         try:
+            check_grid("world.chart", *Chart.png_size(world.chart_path))
             return Chart.from_png(world.chart_path, cell_m=world.chart_cell_m,
                                   origin_xy_m=world.chart_origin_xy_m, geo=world.origin)
         except ChartError as exc:
             raise ScenarioError(path, "world.chart", str(exc)) from None
     pts = [v.xy_m for v in vessels] + list(mission.waypoints_xy_m) + [o.xy_m for o in obstacles]
     xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    check_grid("world.chart_cell_m", *(math.ceil((max(v) - min(v) + 2 * OPEN_WATER_MARGIN_M) / world.chart_cell_m) for v in (xs, ys)))
     return Chart.open_water(
         min_xy_m=(min(xs) - OPEN_WATER_MARGIN_M, min(ys) - OPEN_WATER_MARGIN_M),
         max_xy_m=(max(xs) + OPEN_WATER_MARGIN_M, max(ys) + OPEN_WATER_MARGIN_M),

@@ -3,7 +3,12 @@
 One :class:`~autopilot.mavlink.link.MavEndpoint` (sysid 250, compid 1) bound at
 ``FleetPorts(port_base).sim_hil``. Every autopilot sends HEARTBEAT and HIL_ACTUATOR_CONTROLS
 there from its own socket; the simulator learns each vessel's address from the source of its
-datagrams (and follows it when a restarted process comes back from another port).
+datagrams. The address a vessel's first message came from is its link's; messages claiming
+that sysid from another address are counted (``foreign_address_messages``) and dropped, so a
+stranger's HEARTBEAT cannot move the link nor its controls steer the hull. The one exception is
+a restarted process (:func:`may_move_link`): once the vessel is ``dead`` by the reply-timeout
+rule below (``dead_after_misses`` replies missed in a row), a message from a new address moves
+its link there and it rejoins.
 
 Start: the simulator holds at t = 0, re-sending the initial frames about every
 ``hold_resend_s`` (wall) to the vessels it knows, until every vessel of the scenario has sent a
@@ -21,8 +26,8 @@ Each step k, at t_k = k * step_s:
    its last controls and is counted late (a stderr line and a ``late`` event); after
    ``dead_after_misses`` misses in a row it is no longer waited for (``dead``), so one dead
    process never freezes the fleet. A dead vessel still gets every frame, and is live again
-   (``rejoin``) as soon as it answers the frame of the moment or speaks from a new address (a
-   restarted process); a process that only sends heartbeats, or whose answers always come a
+   (``rejoin``) as soon as it answers the frame of the moment or, being dead, speaks from a new
+   address (a restarted process); a process that only sends heartbeats, or whose answers always come a
    step late, is not waited for again. With no live vessel at all,
    steps go no faster than real time, so a stopped fleet does not race ahead;
 3. integrate the world to t_{k+1}; its collisions and clearances are checked, and its
@@ -170,11 +175,19 @@ class VesselLink:
     #: controls stamped with a time the simulator has not sent
     future_controls: int = 0
     mode: str = "UNKNOWN"
+    #: messages claiming this sysid from another address while the link was not dead (dropped)
+    foreign_address_messages: int = 0
 
     @property
     def live(self) -> bool:
         """Waited for each step: heard from, and not given up on."""
         return self.addr is not None and not self.dead
+
+
+def may_move_link(link: VesselLink, addr: Address) -> bool:
+    """A message from ``addr`` may (re)set the vessel's link address: the first one, the link's
+    own, or a new one once the vessel is dead by the reply-timeout rule (a restarted process)."""
+    return link.addr is None or link.addr == addr or link.dead
 
 
 class LockstepSimulator:
@@ -271,6 +284,7 @@ class LockstepSimulator:
                 "late_replies": {str(s): link.late_replies for s, link in self.links.items()},
                 "stale_controls": {str(s): link.stale_controls for s, link in self.links.items()},
                 "future_controls": {str(s): link.future_controls for s, link in self.links.items()},
+                "foreign_address_messages": {str(s): link.foreign_address_messages for s, link in self.links.items()},
             },
             "collisions": [{"sysid": c.sysid, "with": c.with_, "t_s": round(c.t_s, 6)} for c in self.world.collisions],
             "min_obstacle_clearance_m": finite(self.world.min_obstacle_clearance_m),
@@ -439,6 +453,9 @@ class LockstepSimulator:
             return
         mtype = msg.get_type()
         t_s = round(self.world.time_s, 6)
+        if not may_move_link(link, addr):
+            link.foreign_address_messages += 1
+            return
         if link.addr != addr:
             first = link.addr is None
             link.addr = addr

@@ -137,6 +137,16 @@ def test_lockstep_with_a_late_joiner_that_dies_and_rejoins(fleet_ports, tmp_path
             stranger.send(stranger.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                         0, 4, 0))
             one.endpoint.send(encode_actuators(time_usec=10**12, rudder=1.0, throttle=1.0, armed=True))
+            # a stranger claiming to be vessel 2 from another port: its link does not move (issue 11)
+            hijacker = await MavEndpoint.open(sysid=2, remote_addr=sim_addr)
+            for _ in range(5):
+                hijacker.send(hijacker.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT,
+                                                            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 0))
+                hijacker.send(encode_actuators(time_usec=0, rudder=1.0, throttle=1.0, armed=True))
+            n_two = len(two.frames_usec)
+            await until(lambda: len(two.frames_usec) > n_two + 20, timeout_s=30, what="vessel 2 keeps its link")
+            hijacker.close()
+            await hijacker.wait_closed()
             n_one = len(one.frames_usec)
             await until(lambda: len(one.frames_usec) > n_one + 20, timeout_s=30, what="stepping after bad input")
             stranger.close()
@@ -163,6 +173,7 @@ def test_lockstep_with_a_late_joiner_that_dies_and_rejoins(fleet_ports, tmp_path
 
     summary = json.loads((out / "sim-summary.json").read_text())
     counters = summary["counters"]
+    assert counters["foreign_address_messages"]["2"] >= 10  # the hijacker's heartbeats and controls, dropped
     assert counters["invalid_datagrams"] >= 1
     assert counters["unknown_sysid_messages"] >= 1
     assert counters["future_controls"]["1"] == 1 and counters["wrong_time_controls"] >= 1

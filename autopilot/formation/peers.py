@@ -2,7 +2,15 @@
 
 A peer unheard for longer than a timeout is stale and leaves the formation computation until it
 is heard again. Stamps are the time of *receipt* in simulation time (the vessel's own clock), so
-ages never depend on a peer's clock. Positions are local metres (x east, y north); velocities
+ages never depend on a peer's clock.
+
+Checks (issue 11): a state stamped more than :data:`FUTURE_TOLERANCE_S` after the table's
+``now_s`` is refused, and an entry held from such a future (the vessel's own clock went back:
+the switch from host to simulation time, or a clock once poisoned) no longer blocks newer
+states; a position that jumps from the fresh entry held faster than ``max_speed_mps`` allows
+(``|dxy| > max_speed_mps * dt + JUMP_SLACK_M``) is refused, so one forged position cannot throw
+a peer across the chart (once the held entry is stale, anything is taken again). Refusals are
+counted by reason in :attr:`PeerTable.rejected`. Positions are local metres (x east, y north); velocities
 (east, north) in m/s; headings and courses radians clockwise from north. (GLOBAL_POSITION_INT's
 ``vx`` is north and ``vy`` east, in cm/s: the link converts before calling ``update``.)
 """
@@ -10,6 +18,7 @@ ages never depend on a peer's clock. Positions are local metres (x east, y north
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -20,6 +29,13 @@ from autopilot.geo import course_of
 #: A reasonable staleness timeout, seconds: at 5 Hz positions this is 15 missed messages, and
 #: about MAVSDK's heartbeat watchdog (3 s).
 DEFAULT_PEER_TIMEOUT_S = 3.0
+#: A stamp this far after the table's now is from the future, s.
+FUTURE_TOLERANCE_S = 1.0
+#: Distance any position may move between two receipts on top of the speed bound (jitter in
+#: the receipt stamps, the peer's own position noise), m.
+JUMP_SLACK_M = 50.0
+#: The speed bound is the vessel's top speed times this (current, overshoot).
+SPEED_MARGIN = 2.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,16 +95,33 @@ class PeerEstimate:
 
 
 class PeerTable:
-    """The latest state per sysid. Not thread-safe; one owner (the vessel's event loop)."""
+    """The latest state per sysid. Not thread-safe; one owner (the vessel's event loop).
+    ``max_speed_mps``: the fastest a peer can move (inf: no jump check); ``stale_s``: an entry
+    older than this no longer bounds the next position."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, max_speed_mps: float = math.inf, stale_s: float = DEFAULT_PEER_TIMEOUT_S) -> None:
         self._latest: dict[int, PeerState] = {}
+        self.max_speed_mps = max_speed_mps
+        self.stale_s = stale_s
+        #: refusals by reason: "future", "jump"
+        self.rejected: Counter[str] = Counter()
 
-    def update(self, state: PeerState) -> bool:
+    def update(self, state: PeerState, *, now_s: float | None = None) -> bool:
         """Record a received state; a state stamped earlier than the one held (a late UDP
-        datagram) is ignored. Returns True if it was recorded."""
+        datagram) is ignored; with ``now_s`` (the table's clock), a stamp from the future is
+        refused and a held one from the future dropped (see the module's docstring); a jump
+        faster than ``max_speed_mps`` is refused. Returns True if it was recorded."""
         held = self._latest.get(state.sysid)
+        if now_s is not None:
+            if state.time_s > now_s + FUTURE_TOLERANCE_S:
+                self.rejected["future"] += 1
+                return False
+            if held is not None and held.time_s > now_s + FUTURE_TOLERANCE_S:
+                held = None
         if held is not None and state.time_s < held.time_s:
+            return False
+        if held is not None and implausible_jump(held, state, max_speed_mps=self.max_speed_mps, stale_s=self.stale_s):
+            self.rejected["jump"] += 1
             return False
         self._latest[state.sysid] = state
         return True
@@ -121,6 +154,16 @@ class PeerTable:
 
     def __iter__(self) -> Iterator[int]:
         return iter(sorted(self._latest))
+
+
+def implausible_jump(held: PeerState, new: PeerState, *, max_speed_mps: float, stale_s: float) -> bool:
+    """``new`` is farther from the fresh ``held`` than a vessel at ``max_speed_mps`` could go in
+    the time between them, plus :data:`JUMP_SLACK_M`; a stale ``held`` bounds nothing."""
+    dt_s = new.time_s - held.time_s
+    if dt_s > stale_s or not math.isfinite(max_speed_mps):
+        return False
+    jump_m = math.hypot(new.xy_m[0] - held.xy_m[0], new.xy_m[1] - held.xy_m[1])
+    return jump_m > max_speed_mps * max(dt_s, 0.0) + JUMP_SLACK_M
 
 
 def _check_timeout(timeout_s: float) -> None:

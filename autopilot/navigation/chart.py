@@ -67,6 +67,20 @@ class Chart:
         land = np.flipud(grey <= LAND_GREY_LEVEL_MAX)
         return cls(land=land, cell_m=cell_m, origin_xy_m=origin_xy_m, geo=geo)
 
+    @staticmethod
+    def png_size(path: Path) -> tuple[int, int]:
+        """A chart image's (width, height) in cells, from its header (nothing decoded); raises
+        ChartError as :meth:`from_png` does, and for an image too large to decode."""
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(path) as image:
+                return image.size
+        except FileNotFoundError:
+            raise ChartError(f"chart file {path} does not exist") from None
+        except (UnidentifiedImageError, OSError, Image.DecompressionBombError) as exc:
+            raise ChartError(f"chart file {path} is not a readable image or too large ({exc})") from None
+
     @classmethod
     def open_water(
         cls,

@@ -17,6 +17,15 @@ MISSION_SET_CURRENT.
 
 Anything else: UNSUPPORTED. Parameters that must be whole numbers and are not (or are not
 finite) are DENIED.
+
+**Who may command** (after ArduPilot's ``SYSID_MYGCS``; :func:`sender_may_command`): a command
+that changes what the vessel does (every command above but the read-only REQUEST_MESSAGE,
+SET_MESSAGE_INTERVAL, GET_HOME_POSITION and REQUEST_AUTOPILOT_CAPABILITIES), SET_MODE and
+MISSION_SET_CURRENT are taken only from the parameter ``SYSID_MYGCS`` (default 255) or from the
+ground side's system ids :data:`GROUND_SYSIDS` (245-255: 255 QGroundControl, MAVProxy, ``fleetpilot
+gcs`` and the launcher's ground station; 245 the MQTT bridge). Anyone else gets
+MAV_RESULT_DENIED and a STATUSTEXT (once per sender). A ground station with another id sets
+``SYSID_MYGCS`` to it (from an accepted one, or in the scenario's ``[params]``).
 """
 
 from __future__ import annotations
@@ -42,6 +51,12 @@ FORCE_ARM_MAGIC = 21196
 #: The command messages this service takes.
 COMMAND_MESSAGES = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "MISSION_SET_CURRENT"})
 
+#: The ground side's MAVLink system ids (the bridge's 245 up to the usual GCS's 255).
+GROUND_SYSIDS = range(245, 256)
+#: Commands anyone may send: they only ask for messages.
+READ_ONLY_COMMANDS = frozenset({mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                mavlink.MAV_CMD_GET_HOME_POSITION, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
+
 Params4 = tuple[float, float, float, float]
 #: a command's result, and the message to send right after its COMMAND_ACK (if any)
 Outcome = tuple[int, mavlink.MAVLink_message | None]
@@ -49,6 +64,11 @@ Outcome = tuple[int, mavlink.MAVLink_message | None]
 
 def finite(*values: float) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def sender_may_command(src_sysid: int, *, mygcs_sysid: int) -> bool:
+    """A command that changes the vessel is taken from ``src_sysid`` (see the module's docstring)."""
+    return src_sysid == mygcs_sysid or src_sysid in GROUND_SYSIDS
 
 
 def as_int(value: float) -> int | None:
@@ -63,6 +83,8 @@ class CommandService:
 
     def __init__(self, core: "VesselCore") -> None:
         self.core = core
+        #: senders refused (each reported once)
+        self.refused_senders: set[int] = set()
         self._handlers: dict[int, Callable[[CoreOutput, Params4, float], Outcome]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._arm,
             mavlink.MAV_CMD_DO_SET_MODE: self._set_mode_command,
@@ -82,23 +104,40 @@ class CommandService:
         """A message of :data:`COMMAND_MESSAGES` from the ground station at ``addr``."""
         mtype = msg.get_type()
         sysid = self.core.sysid
+        src = msg.get_srcSystem()
+        trusted = sender_may_command(src, mygcs_sysid=int(self.core.params["SYSID_MYGCS"]))
         if mtype == "SET_MODE":
             if msg.target_system == sysid:
-                result = self.set_mode(out, msg.base_mode, msg.custom_mode, now)
+                result = self.set_mode(out, msg.base_mode, msg.custom_mode, now) if trusted else self._refuse(out, src)
                 out.send(Link.GCS, mavlink.MAVLink_command_ack_message(
                     mavlink.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
         elif mtype == "MISSION_SET_CURRENT":
             if msg.target_system in (0, sysid):
-                self.set_current(out, msg.seq, now)
+                if trusted:
+                    self.set_current(out, msg.seq, now)
+                else:
+                    self._refuse(out, src)
         elif for_vessel(msg, sysid):
             command = int(msg.command)
             handler = self._handlers.get(command)
-            result, follow_up = (mavlink.MAV_RESULT_UNSUPPORTED, None) if handler is None else handler(
-                out, (msg.param1, msg.param2, msg.param3, msg.param4), now)
+            if handler is not None and not trusted and command not in READ_ONLY_COMMANDS:
+                result, follow_up = self._refuse(out, src), None
+            else:
+                result, follow_up = (mavlink.MAV_RESULT_UNSUPPORTED, None) if handler is None else handler(
+                    out, (msg.param1, msg.param2, msg.param3, msg.param4), now)
             out.send(Link.GCS, mavlink.MAVLink_command_ack_message(
                 command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
             if follow_up is not None:
                 out.send(Link.GCS, follow_up, addr)
+
+    def _refuse(self, out: CoreOutput, src_sysid: int) -> int:
+        """MAV_RESULT_DENIED for a sender that may not command; a STATUSTEXT the first time."""
+        if src_sysid not in self.refused_senders:
+            self.refused_senders.add(src_sysid)
+            self.core.announce(out, mavlink.MAV_SEVERITY_WARNING,
+                               f"Command refused from system {src_sysid}: not a ground station (SYSID_MYGCS "
+                               f"{int(self.core.params['SYSID_MYGCS'])}, or 245-255)")
+        return mavlink.MAV_RESULT_DENIED
 
     # -- mode and mission item -------------------------------------------------------------------
     def set_mode(self, out: CoreOutput, base_mode: int, custom_mode: int, now: float) -> int:

@@ -42,7 +42,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.formation.peers import PeerState, PeerTable
+from autopilot.formation.peers import SPEED_MARGIN, PeerState, PeerTable
 from autopilot.mavlink import telemetry
 from autopilot.mavlink.hil import decode_hil_state, decode_obstacle_distance, encode_actuators
 from autopilot.mavlink.link import Address
@@ -129,7 +129,7 @@ class VesselCore:
         self.ground_stations = GroundStations(ground_stations)
         self.missions = MissionService(self, store=store)
         self.commands = CommandService(self)
-        self.peers = PeerTable()
+        self.peers = PeerTable(max_speed_mps=SPEED_MARGIN * max(self.params["SPD_MAX"], self.params["FORM_SPD_MAX"]))
         self.pilot = Pilot.for_vessel(scenario, sysid=sysid, params=self.params, helm=self.helm, peers=self.peers)
         self.peer_sysids = frozenset(v.sysid for v in scenario.vessels if v.sysid != sysid)
         followers = tuple(v.sysid for v in scenario.followers) if self.pilot.leader is not None else ()
@@ -353,6 +353,6 @@ class VesselCore:
         try:
             self.peers.update(PeerState(sysid=src, xy_m=self.chart.local_of(report.lat_deg, report.lon_deg),
                                         velocity_xy_mps=report.vel_en_mps, heading_rad=report.course_or_heading_rad,
-                                        time_s=self.vessel_time_s(now)))
+                                        time_s=self.vessel_time_s(now)), now_s=self.vessel_time_s(now))
         except ValueError:
             self.invalid_peer_messages += 1

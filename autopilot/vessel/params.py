@@ -207,6 +207,9 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
               description="a peer unheard this long (vessel clock) is stale"),
     ParamSpec(name="FS_GCS_ACTION", unit="enum", min_value=0, max_value=1, default=0, integer=True,
               description="GCS failsafe: 0 carry on with the mission, 1 HOLD"),
+    ParamSpec(name="SYSID_MYGCS", unit="sysid", min_value=1, max_value=255, default=255, integer=True,
+              description="the ground station's system id: commands come from it or from the ground side's "
+                          "245-255, others are DENIED (ArduPilot's SYSID_MYGCS)"),
 )
 
 PARAM_SPECS: Mapping[str, ParamSpec] = MappingProxyType({p.name: p for p in PARAM_TABLE})
