@@ -7,7 +7,8 @@ station over MAVLink (autopilot.ground.launcher), stops everything, writes the o
                    [--mqtt URL]
 
 Exit status: 0 the mission completed with no collision; 1 it failed, timed out, had a collision
-or was interrupted; 2 bad input (one line, nothing started).
+or was interrupted, or the leader has no route (checked before anything starts); 2 bad input
+(one line, nothing started: a bad scenario, a grid too large, an unwritable `--out`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import signal
 import sys
 import time
@@ -78,8 +80,27 @@ def default_out_dir(scenario_name: str, *, suffix: str = "") -> Path:
 
 
 def check_out_dir(out: Path) -> None:
+    """The output folder exists (made here) and is writable, else one line (exit 2)."""
     if out.exists() and not out.is_dir():
         raise BadInput(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise BadInput(f"--out {out}: cannot be made ({exc.strerror or exc})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise BadInput(f"--out {out}: is not writable")
+
+
+def check_route_or_fail(scenario, *, prog: str) -> bool:
+    """The launcher's pre-start route check; False (the reason on stderr, exit 1) if there is none."""
+    from autopilot.ground.launcher import FleetError, check_route
+
+    try:
+        check_route(scenario)
+    except FleetError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return False
+    return True
 
 
 async def run_until_signal(coro_factory):
@@ -111,6 +132,8 @@ def main(args: argparse.Namespace) -> int:
         raise BadInput(f"--timeout-s must be a positive number of seconds, got {args.timeout_s:g}")
     out = args.out or default_out_dir(scenario.name)
     check_out_dir(out)
+    if not check_route_or_fail(scenario, prog="fleetpilot run"):
+        return EXIT_FAILED
     options = RunOptions(scenario_path=args.scenario, scenario=scenario, out_dir=out, port_base=args.port_base,
                          speedup=args.speedup, timeout_s=args.timeout_s, plots=not args.no_plots,
                          mqtt_url=args.mqtt)

@@ -15,7 +15,8 @@ import asyncio
 import sys
 
 from autopilot.cli import EXIT_FAILED, EXIT_OK
-from autopilot.cli.run import add_fleet_arguments, check_fleet_arguments, default_out_dir, run_until_signal
+from autopilot.cli.run import (add_fleet_arguments, check_fleet_arguments, check_out_dir, check_route_or_fail,
+                               default_out_dir, run_until_signal)
 
 #: how long the vessels have to answer the launcher's probe, wall s
 UP_HEARTBEAT_TIMEOUT_S = 60.0
@@ -31,6 +32,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     scenario = check_fleet_arguments(args)
     out = default_out_dir(scenario.name, suffix="-up")
+    check_out_dir(out)
+    if not check_route_or_fail(scenario, prog="fleetpilot up"):
+        return EXIT_FAILED
     status, _ = asyncio.run(run_until_signal(lambda: _up(args, scenario, out)))
     return status
 

@@ -313,6 +313,20 @@ class EventRecorder:
             self._file = None
 
 
+def check_route(scenario: Scenario) -> None:
+    """Pre-start check: the leader's route exists, planned as the leader will plan it (its
+    planner, safety distance, start and waypoints); raises FleetError ("no route: ...", exit 1,
+    as ``fleetpilot plan`` says) when water does not reach a goal or a direct leg crosses land."""
+    from autopilot.navigation.planner import NoRouteError, plan_mission_route
+
+    mission = scenario.mission
+    try:
+        plan_mission_route(scenario.chart, start_xy_m=scenario.leader.xy_m, waypoints_xy_m=list(mission.waypoints_xy_m),
+                           method=mission.planner, safety_distance_m=mission.safety_distance_m)
+    except NoRouteError as exc:
+        raise FleetError(f"{scenario.path}: no route: {exc}") from None
+
+
 async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str], None] = print) -> RunResult:
     """Start the fleet, fly the scenario, stop every process, write the outputs. ``view`` (a
     :class:`autopilot.cli.gcs.FleetView`, or anything with its methods) shows progress. Cancellation (Ctrl-C, SIGTERM) stops

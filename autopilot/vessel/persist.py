@@ -9,11 +9,20 @@ itself is durable.
 Files: ``mission.json`` (``{"version": 1, "items": [...]}``, the MAVLink mission items as
 received, item 0 home) and ``params.json`` (``{"version": 1, "params": {NAME: value}}``, only
 the values set with PARAM_SET; the defaults and the scenario's ``[params]`` come first).
+
+Robust reading (issue 11): whatever JSON a state file holds (a wrong type, ``null``, ``[]``, a
+5000-digit integer, ``1e999``, nesting too deep to parse), loading raises only
+:class:`StateFileError` with one line, and the vessel starts without that file's content (a
+warning on stderr and in a STATUSTEXT). Values must be plain finite numbers (integers within
+:data:`MAX_ABS_NUMBER`). :meth:`StateDir.opened` removes the temporary files an interrupted
+write left behind (``.mission.json.*.tmp``, ``.params.json.*.tmp``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Mapping
@@ -24,6 +33,8 @@ from typing import Any
 FORMAT_VERSION = 1
 MISSION_FILE = "mission.json"
 PARAMS_FILE = "params.json"
+#: Largest magnitude of a number in a state file (degE7 and parameter values are far smaller).
+MAX_ABS_NUMBER = 2.0**53
 
 
 class StateFileError(ValueError):
@@ -60,9 +71,23 @@ def read_json(path: Path) -> Any | None:
     except (OSError, UnicodeDecodeError) as exc:
         raise StateFileError(f"{path}: cannot be read ({exc})") from None
     try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise StateFileError(f"{path}: is not valid JSON ({exc})") from None
+        data = json.loads(text)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, an integer too long to convert, too deep
+        raise StateFileError(f"{path}: is not valid JSON ({str(exc)[:100]})") from None
+    if data is None:
+        raise StateFileError(f"{path}: holds null")
+    return data
+
+
+def plain_number(value: Any) -> bool:
+    """A JSON number a state file may hold: int or float (not bool), finite, at most
+    :data:`MAX_ABS_NUMBER` in magnitude."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(value)) and abs(value) <= MAX_ABS_NUMBER
+    except OverflowError:
+        return False
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -70,6 +95,16 @@ class StateDir:
     """One vessel's state directory."""
 
     path: Path
+
+    @classmethod
+    def opened(cls, path: Path) -> "StateDir":
+        """The state directory at ``path``, with the temporary files of interrupted writes removed."""
+        state = cls(path=path)
+        for name in (MISSION_FILE, PARAMS_FILE):
+            for tmp in path.glob(f".{name}.*.tmp"):
+                with contextlib.suppress(OSError):  # one we cannot remove is harmless: never read
+                    tmp.unlink(missing_ok=True)
+        return state
 
     @property
     def mission_path(self) -> Path:
@@ -88,7 +123,9 @@ class StateDir:
         if data is None:
             return None
         if not isinstance(data, dict) or data.get("version") != FORMAT_VERSION or not isinstance(
-                data.get("items"), list):
+                data.get("items"), list) or not all(
+                isinstance(item, dict) and all(isinstance(k, str) and plain_number(v) for k, v in item.items())
+                for item in data["items"]):
             raise StateFileError(f"{self.mission_path}: not a version-{FORMAT_VERSION} mission file")
         return data["items"]
 
@@ -101,8 +138,7 @@ class StateDir:
         if data is None:
             return {}
         params = data.get("params") if isinstance(data, dict) else None
-        if data.get("version") != FORMAT_VERSION or not isinstance(params, dict) or not all(
-                isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
-                for k, v in params.items()):
+        if not isinstance(params, dict) or data.get("version") != FORMAT_VERSION or not all(
+                isinstance(k, str) and plain_number(v) for k, v in params.items()):
             raise StateFileError(f"{self.params_path}: not a version-{FORMAT_VERSION} parameter file")
         return {k: float(v) for k, v in params.items()}

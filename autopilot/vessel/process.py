@@ -74,7 +74,7 @@ class VesselProcess:
         self.options = options
         self.sysid = options.sysid
         self.ports = ports = options.ports
-        self.core = VesselCore(scenario=options.scenario, sysid=self.sysid, store=StateDir(path=options.state_dir),
+        self.core = VesselCore(scenario=options.scenario, sysid=self.sysid, store=StateDir.opened(options.state_dir),
                                ground_stations=[(ports.host, ports.gcs_output)])
         self._fleet: list[Address] = [(ports.host, ports.vessel_peer(s)) for s in sorted(self.core.peer_sysids)]
         self._stop = asyncio.Event()
