@@ -164,6 +164,21 @@ def test_peer_positions_that_jump_faster_than_a_vessel_are_refused():
     assert table.update(peer(5.0, (3000.0, 0.0)), now_s=5.0)
 
 
+def test_a_peer_is_heard_only_from_the_address_its_first_message_came_from(scenario):
+    from autopilot.mavlink.position import global_position_int
+    follower = make(scenario, sysid=2)
+    leader = make(scenario)
+    leader.receive(Link.SIM, hil(0.0), SIM_ADDR, 0.0)
+    position = global_position_int(leader.nav, time_s=0.0)
+    follower.receive(Link.PEER, wire(position, src=1), ("127.0.0.1", 15001), 0.2)
+    assert 1 in follower.peers
+    follower.receive(Link.PEER, wire(position, src=1), ELSEWHERE, 0.3)
+    assert follower.invalid_peer_messages == 1
+    clear = wire(mavlink.MAVLink_mission_clear_all_message(2, 1, 0), src=1)  # "the leader" clears the route
+    assert follower.receive(Link.PEER, clear, ELSEWHERE, 0.4).transmits == []
+    assert follower.invalid_peer_messages == 2
+
+
 def test_the_core_bounds_peers_by_its_top_speed(scenario):
     core = make(scenario, sysid=2)
     assert core.peers.max_speed_mps == pytest.approx(2.0 * max(core.params["SPD_MAX"], core.params["FORM_SPD_MAX"]))
@@ -191,7 +206,7 @@ def test_at_most_eight_heard_ground_stations_least_recently_heard_out_first():
 def test_a_stalled_upload_yields_to_another_client_after_the_item_timeout(scenario):
     core = make(scenario)
     stranger = ("127.0.0.1", 40000)
-    count = wire(mavlink.MAVLink_mission_count_message(LEADER, 1, 500, 0), src=7, comp=1)
+    count = wire(mavlink.MAVLink_mission_count_message(LEADER, 1, 500, 0), src=254, comp=1)  # another station
     core.receive(Link.GCS, count, stranger, 1.0)  # then silence
     out = core.receive(Link.GCS, gcs(mavlink.MAVLink_mission_count_message(LEADER, 1, 2, 0)), GCS_ADDR, 1.5)
     assert [t.message.type for t in out.transmits if t.message.get_type() == "MISSION_ACK"] == [
@@ -258,6 +273,20 @@ def test_disarm_and_hold_from_an_unknown_system_are_denied(scenario):
     core.receive(Link.GCS, gcs(mavlink.MAVLink_param_set_message(LEADER, 1, b"SYSID_MYGCS", 42.0, 9)), GCS_ADDR, now)
     out = core.receive(Link.GCS, stranger_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0), ELSEWHERE, now)
     assert ack(out, mavlink.MAV_CMD_COMPONENT_ARM_DISARM) == mavlink.MAV_RESULT_ACCEPTED and not core.helm.armed
+
+
+def test_mission_writes_and_param_sets_from_an_unknown_system_are_refused(scenario):
+    core, now = flying_leader(scenario)
+    clear = wire(mavlink.MAVLink_mission_clear_all_message(LEADER, 1, 0), src=42, comp=1)
+    out = core.receive(Link.GCS, clear, ELSEWHERE, now)
+    assert [t.message.type for t in out.transmits if t.message.get_type() == "MISSION_ACK"] == [
+        mavlink.MAV_MISSION_DENIED]
+    assert len(core.helm.waypoints_xy_m) == 1
+    param_set = wire(mavlink.MAVLink_param_set_message(LEADER, 1, b"CRUISE_SPEED", 1.0, 9), src=42, comp=1)
+    out = core.receive(Link.GCS, param_set, ELSEWHERE, now)
+    assert core.params["CRUISE_SPEED"] == pytest.approx(7.716, abs=0.01)
+    assert [t.message.param_value for t in out.transmits if t.message.get_type() == "PARAM_VALUE"] == [
+        pytest.approx(core.params["CRUISE_SPEED"])]
 
 
 # ------------------------------------------------------------------------------------------------

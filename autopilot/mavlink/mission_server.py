@@ -48,7 +48,7 @@ says when ``tick`` next has work.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -155,7 +155,7 @@ class MissionServer:
     :meth:`handle` and :meth:`tick` (see the module's docstring)."""
 
     def __init__(self, *, sysid: int, compid: int, rules: MissionRules, mission: StoredMission, commit: Commit,
-                 home: Callable[[], MissionItemInt], accept_from: frozenset[int] | None = None,
+                 home: Callable[[], MissionItemInt], accept_from: Collection[int] | None = None,
                  name: str = "Mission") -> None:
         self.sysid, self.compid = sysid, compid
         self.rules = rules
@@ -375,5 +375,5 @@ class MissionServer:
         self._send(mavlink.MAVLink_mission_ack_message(client.sysid, client.compid, result, mission_type), client)
 
 
-def _ids(sysids: frozenset[int]) -> str:
+def _ids(sysids: Collection[int]) -> str:
     return ",".join(str(s) for s in sorted(sysids))

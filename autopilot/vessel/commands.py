@@ -18,14 +18,17 @@ MISSION_SET_CURRENT.
 Anything else: UNSUPPORTED. Parameters that must be whole numbers and are not (or are not
 finite) are DENIED.
 
-**Who may command** (after ArduPilot's ``SYSID_MYGCS``; :func:`sender_may_command`): a command
+**Who may command** (after ArduPilot's ``SYSID_MYGCS``; :mod:`autopilot.vessel.senders`): a command
 that changes what the vessel does (every command above but the read-only REQUEST_MESSAGE,
 SET_MESSAGE_INTERVAL, GET_HOME_POSITION and REQUEST_AUTOPILOT_CAPABILITIES), SET_MODE and
 MISSION_SET_CURRENT are taken only from the parameter ``SYSID_MYGCS`` (default 255) or from the
-ground side's system ids :data:`GROUND_SYSIDS` (245-255: 255 QGroundControl, MAVProxy, ``fleetpilot
+ground side's system ids (245-255: 255 QGroundControl, MAVProxy, ``fleetpilot
 gcs`` and the launcher's ground station; 245 the MQTT bridge). Anyone else gets
 MAV_RESULT_DENIED and a STATUSTEXT (once per sender). A ground station with another id sets
-``SYSID_MYGCS`` to it (from an accepted one, or in the scenario's ``[params]``).
+``SYSID_MYGCS`` to it (from an accepted one, or in the scenario's ``[params]``). The same rule
+guards the vessel's other writes: mission uploads and clears (``CommandSenders`` is the
+mission server's ``accept_from``: MAV_MISSION_DENIED) and PARAM_SET (the value in force is
+sent back, unchanged).
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ from autopilot.mavlink.link import Address
 from autopilot.mavlink.modes import Mode, mode_name
 from autopilot.vessel.output import CoreOutput, Link, To
 from autopilot.vessel.parameters import for_vessel
+from autopilot.vessel.senders import READ_ONLY_COMMANDS, sender_may_command
 from autopilot.vessel.streams import REQUESTABLE
 
 if TYPE_CHECKING:
@@ -51,12 +55,6 @@ FORCE_ARM_MAGIC = 21196
 #: The command messages this service takes.
 COMMAND_MESSAGES = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "MISSION_SET_CURRENT"})
 
-#: The ground side's MAVLink system ids (the bridge's 245 up to the usual GCS's 255).
-GROUND_SYSIDS = range(245, 256)
-#: Commands anyone may send: they only ask for messages.
-READ_ONLY_COMMANDS = frozenset({mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                mavlink.MAV_CMD_GET_HOME_POSITION, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
-
 Params4 = tuple[float, float, float, float]
 #: a command's result, and the message to send right after its COMMAND_ACK (if any)
 Outcome = tuple[int, mavlink.MAVLink_message | None]
@@ -64,11 +62,6 @@ Outcome = tuple[int, mavlink.MAVLink_message | None]
 
 def finite(*values: float) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
-
-
-def sender_may_command(src_sysid: int, *, mygcs_sysid: int) -> bool:
-    """A command that changes the vessel is taken from ``src_sysid`` (see the module's docstring)."""
-    return src_sysid == mygcs_sysid or src_sysid in GROUND_SYSIDS
 
 
 def as_int(value: float) -> int | None:
@@ -108,7 +101,7 @@ class CommandService:
         trusted = sender_may_command(src, mygcs_sysid=int(self.core.params["SYSID_MYGCS"]))
         if mtype == "SET_MODE":
             if msg.target_system == sysid:
-                result = self.set_mode(out, msg.base_mode, msg.custom_mode, now) if trusted else self._refuse(out, src)
+                result = self.set_mode(out, msg.base_mode, msg.custom_mode, now) if trusted else self.refuse(out, src)
                 out.send(Link.GCS, mavlink.MAVLink_command_ack_message(
                     mavlink.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
         elif mtype == "MISSION_SET_CURRENT":
@@ -116,12 +109,12 @@ class CommandService:
                 if trusted:
                     self.set_current(out, msg.seq, now)
                 else:
-                    self._refuse(out, src)
+                    self.refuse(out, src)
         elif for_vessel(msg, sysid):
             command = int(msg.command)
             handler = self._handlers.get(command)
             if handler is not None and not trusted and command not in READ_ONLY_COMMANDS:
-                result, follow_up = self._refuse(out, src), None
+                result, follow_up = self.refuse(out, src), None
             else:
                 result, follow_up = (mavlink.MAV_RESULT_UNSUPPORTED, None) if handler is None else handler(
                     out, (msg.param1, msg.param2, msg.param3, msg.param4), now)
@@ -130,7 +123,7 @@ class CommandService:
             if follow_up is not None:
                 out.send(Link.GCS, follow_up, addr)
 
-    def _refuse(self, out: CoreOutput, src_sysid: int) -> int:
+    def refuse(self, out: CoreOutput, src_sysid: int) -> int:
         """MAV_RESULT_DENIED for a sender that may not command; a STATUSTEXT the first time."""
         if src_sysid not in self.refused_senders:
             self.refused_senders.add(src_sysid)

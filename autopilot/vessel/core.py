@@ -24,9 +24,10 @@ What the vessel does, by link:
   (:mod:`autopilot.vessel.commands`), parameters (:mod:`autopilot.vessel.parameters`);
   telemetry and STATUSTEXT to every ground station (:mod:`autopilot.vessel.streams`).
 - **peers**: the other vessels' GLOBAL_POSITION_INT into the :class:`PeerTable` (stamped on
-  receipt with the vessel's clock; from a sysid not in the scenario or with bad fields counted
-  in :attr:`VesselCore.invalid_peer_messages`), this vessel's to the fleet at 5 Hz of simulation
-  time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`).
+  receipt with the vessel's clock; from a sysid not in the scenario, from an address other than
+  the one that peer's first message came from (:mod:`autopilot.vessel.peer_link`) or with bad
+  fields counted in :attr:`VesselCore.invalid_peer_messages`; positions bounded by the table),
+  this vessel's to the fleet at 5 Hz of simulation time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`).
 
 The vessel's clock (:meth:`VesselCore.vessel_time_s`) is simulation time (HIL ``time_usec``)
 while states come within ``SIM_TIMEOUT_S``, else host time since :meth:`VesselCore.start`;
@@ -59,6 +60,7 @@ from autopilot.vessel.missions import MissionService
 from autopilot.vessel.output import CoreOutput, Link, PeerId, To, Transmit
 from autopilot.vessel.parameters import PARAM_MESSAGES, ParameterService
 from autopilot.vessel.params import Params
+from autopilot.vessel.peer_link import PeerAddresses
 from autopilot.vessel.pilot import Pilot
 from autopilot.vessel.route_delivery import RouteDelivery, RouteReceiver
 from autopilot.vessel.sim_link import SimLinkGate, SimLinkLimits
@@ -132,6 +134,7 @@ class VesselCore:
         self.peers = PeerTable(max_speed_mps=SPEED_MARGIN * max(self.params["SPD_MAX"], self.params["FORM_SPD_MAX"]))
         self.pilot = Pilot.for_vessel(scenario, sysid=sysid, params=self.params, helm=self.helm, peers=self.peers)
         self.peer_sysids = frozenset(v.sysid for v in scenario.vessels if v.sysid != sysid)
+        self.peer_addresses = PeerAddresses()
         followers = tuple(v.sysid for v in scenario.followers) if self.pilot.leader is not None else ()
         self.route_delivery = RouteDelivery(self, followers=followers) if followers else None
         self.route_receiver = (None if self.pilot.follower is None
@@ -336,6 +339,9 @@ class VesselCore:
     def _on_peer(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> None:
         src = msg.get_srcSystem()
         if src == self.sysid:
+            return
+        if src in self.peer_sysids and not self.peer_addresses.admit(src, addr, now):
+            self.invalid_peer_messages += 1  # another address claiming a peer's sysid
             return
         mtype = msg.get_type()
         if mtype in PROTOCOL_MESSAGES:

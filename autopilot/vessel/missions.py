@@ -19,6 +19,7 @@ from autopilot.mavlink.mission_server import Client, MissionRefusal, MissionServ
 from autopilot.navigation.mission import ChartRules, Mission, mission_from_json
 from autopilot.vessel.output import CoreOutput, Link, To
 from autopilot.vessel.persist import StateFileError
+from autopilot.vessel.senders import CommandSenders
 
 if TYPE_CHECKING:
     from autopilot.vessel.core import VesselCore, VesselStore
@@ -46,7 +47,8 @@ class MissionService:
         self.store = store
         self.warnings: list[str] = []
         self.server = MissionServer(sysid=core.sysid, compid=mavlink.MAV_COMP_ID_AUTOPILOT1, rules=ChartRules(core.chart),
-                                    mission=self._load(), commit=self._commit, home=core.home_item)
+                                    mission=self._load(), commit=self._commit, home=core.home_item,
+                                    accept_from=CommandSenders(core))
         core.helm.set_mission(self.server.mission.waypoints_xy_m)
         self._during: tuple[CoreOutput, float] | None = None  # the call a commit happens in
 

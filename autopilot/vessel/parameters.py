@@ -20,6 +20,7 @@ from autopilot.scenario import Scenario
 from autopilot.vessel.output import CoreOutput, Link, To
 from autopilot.vessel.params import PARAM_SPECS, PARAM_TABLE, ParamError, Params, params_for_vessel
 from autopilot.vessel.persist import StateFileError
+from autopilot.vessel.senders import CommandSenders
 
 if TYPE_CHECKING:
     from autopilot.vessel.core import VesselCore, VesselStore
@@ -81,6 +82,11 @@ class ParameterService:
 
     def _set(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address) -> None:
         name = msg.param_id
+        if msg.get_srcSystem() not in CommandSenders(self.core):  # only a ground station may set
+            if name in PARAM_SPECS:
+                out.send(Link.GCS, self.value_message(name), addr)  # the value in force, unchanged
+            self.core.commands.refuse(out, msg.get_srcSystem())
+            return
         if name not in PARAM_SPECS:
             self.core.announce(out, mavlink.MAV_SEVERITY_WARNING, f"PARAM_SET {name[:16]}: no such parameter")
             return
