@@ -37,6 +37,17 @@ from sim.inprocess import InProcessFleet, Link
 COMMON_MESSAGES: tuple[type, ...] = tuple(sorted(mavlink.mavlink_map.values(), key=lambda c: c.msgname))
 #: Senders a fuzzer claims to be: anyone but the ground side (245-255), plus the simulator's 250.
 FUZZ_SYSIDS: tuple[int, ...] = (*range(0, 245), 250)
+#: Per link, the messages it takes and who would send them: half of the in-process fuzz claims
+#: them (the simulator's identity, a fleet vessel's sysid), so that it reaches past the first checks.
+_BY_NAME = {c.msgname: c for c in COMMON_MESSAGES}
+TARGETED_MESSAGES = {
+    Link.SIM: tuple(_BY_NAME[n] for n in ("HIL_STATE_QUATERNION", "OBSTACLE_DISTANCE", "HEARTBEAT")),
+    Link.PEER: tuple(_BY_NAME[n] for n in ("GLOBAL_POSITION_INT", "MISSION_COUNT", "MISSION_ITEM_INT",
+                                           "MISSION_CLEAR_ALL", "MISSION_ACK", "MISSION_REQUEST_INT")),
+    Link.GCS: tuple(_BY_NAME[n] for n in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "MISSION_COUNT",
+                                          "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_CLEAR_ALL",
+                                          "MISSION_SET_CURRENT", "PARAM_SET", "PARAM_REQUEST_LIST", "HEARTBEAT")),
+}
 #: Where fuzzed datagrams come from in the in-process fleet (nobody's address in the fleet).
 FUZZ_ADDRS: tuple[tuple[str, int], ...] = tuple(("127.0.0.1", 60_000 + i) for i in range(8))
 
@@ -82,12 +93,14 @@ def fuzz_message(rng: random.Random, cls: type) -> mavlink.MAVLink_message:
     return cls(*values)
 
 
-def fuzz_frames(rng: random.Random, *, messages: tuple[type, ...] = COMMON_MESSAGES) -> tuple[bytes, list[str]]:
+def fuzz_frames(rng: random.Random, *, messages: tuple[type, ...] = COMMON_MESSAGES,
+                sysids: tuple[int, ...] = FUZZ_SYSIDS, compids: tuple[int, ...] = tuple(range(256)),
+                ) -> tuple[bytes, list[str]]:
     """A datagram of 1-3 fuzzed frames (and the message types in it), sometimes damaged."""
     data, names = b"", []
     for _ in range(rng.choice((1, 1, 1, 2, 3))):
         cls = rng.choice(messages)
-        mav = mavlink.MAVLink(None, srcSystem=rng.choice(FUZZ_SYSIDS), srcComponent=rng.randrange(256))
+        mav = mavlink.MAVLink(None, srcSystem=rng.choice(sysids), srcComponent=rng.choice(compids))
         if rng.random() < 0.1:
             mav.WIRE_PROTOCOL_VERSION = "1.0"
         try:
@@ -133,10 +146,15 @@ class FuzzedFleet(InProcessFleet):
         super()._timers()
         if self._now < self.start_s:
             return
+        fleet = tuple(self.sysids)
+        claims = {Link.SIM: dict(sysids=(250,), compids=(1,)), Link.PEER: dict(sysids=fleet, compids=(1,)),
+                  Link.GCS: dict(sysids=FUZZ_SYSIDS, compids=(0, 1, 190))}
         for sysid, core in self.cores.items():
             for link in Link:
                 for _ in range(self.per_step):
-                    data, names = fuzz_frames(self.rng)
+                    targeted = self.rng.random() < 0.5
+                    data, names = (fuzz_frames(self.rng, messages=TARGETED_MESSAGES[link], **claims[link]) if targeted
+                                   else fuzz_frames(self.rng))
                     self.sent += 1
                     self.sent_by_type.update(names)
                     source = self.rng.choice(FUZZ_ADDRS)
