@@ -179,6 +179,26 @@ def test_a_peer_is_heard_only_from_the_address_its_first_message_came_from(scena
     assert follower.invalid_peer_messages == 2
 
 
+def test_a_peer_restarted_elsewhere_is_followed_once_its_old_address_is_silent():
+    from autopilot.vessel.peer_link import PeerAddresses
+    peers = PeerAddresses(relearn_after_s=3.0)
+    assert peers.admit(1, ("127.0.0.1", 15001), 0.0)
+    assert not peers.admit(1, ELSEWHERE, 2.9)
+    assert peers.admit(1, ("127.0.0.1", 15001), 2.95)
+    assert not peers.admit(1, ELSEWHERE, 5.9) and peers.admit(1, ELSEWHERE, 5.95)
+    assert peers.address(1) == ELSEWHERE
+
+
+def test_the_simulator_moves_a_link_only_for_a_dead_vessel():
+    from sim.lockstep import VesselLink, may_move_link
+    link = VesselLink(sysid=4)
+    assert may_move_link(link, ("127.0.0.1", 41000))
+    link.addr = ("127.0.0.1", 41000)
+    assert may_move_link(link, ("127.0.0.1", 41000)) and not may_move_link(link, ELSEWHERE)
+    link.dead = True  # by the reply-timeout rule: a restarted process may come back from elsewhere
+    assert may_move_link(link, ELSEWHERE)
+
+
 def test_the_core_bounds_peers_by_its_top_speed(scenario):
     core = make(scenario, sysid=2)
     assert core.peers.max_speed_mps == pytest.approx(2.0 * max(core.params["SPD_MAX"], core.params["FORM_SPD_MAX"]))

@@ -10,7 +10,9 @@ these hold, each a pure function below:
    been silent for ``SIM_TIMEOUT_S`` (the simulator restarted elsewhere) and with a plausible
    stamp, or after :attr:`SimLinkLimits.resync_frames` consecutive frames from that one address
    that are plausible steps from each other. A signed frame (MAVLink 2 signing, checked by the
-   link before the core sees it) may re-learn at once: the ``signed`` argument is that hook;
+   link before the core sees it) with a plausible stamp may re-learn at once: the ``signed``
+   argument of :meth:`SimLinkGate.admit` is that hook (the core passes False until signing
+   tells it);
 3. **time** (:func:`time_verdict`): ``time_usec`` (simulation time, microseconds) moves forward
    by plausible steps. With ``T_last`` the last state taken, a stamp is *from the future* when
    ``T > T_last + step_max_s + future_bound_s`` and *far in the past* when
@@ -139,6 +141,8 @@ class SimLinkGate:
         plausible = timing is None or (is_state and self._resynced(addr, time_s))
         if not foreign_address_ok(link_live=link_live, plausible=plausible, signed=signed):
             return Drop.ADDRESS
+        if not plausible:
+            return timing  # signed, but stamped implausibly: the address does not move either
         if timing is not None:
             self.last_time_s = None
         return None
