@@ -17,6 +17,18 @@ MISSION_SET_CURRENT.
 
 Anything else: UNSUPPORTED. Parameters that must be whole numbers and are not (or are not
 finite) are DENIED.
+
+**Who may command** (after ArduPilot's ``SYSID_MYGCS``; :mod:`autopilot.vessel.senders`): a command
+that changes what the vessel does (every command above but the read-only REQUEST_MESSAGE,
+SET_MESSAGE_INTERVAL, GET_HOME_POSITION and REQUEST_AUTOPILOT_CAPABILITIES), SET_MODE and
+MISSION_SET_CURRENT are taken only from the parameter ``SYSID_MYGCS`` (default 255) or from the
+ground side's system ids (245-255: 255 QGroundControl, MAVProxy, ``fleetpilot
+gcs`` and the launcher's ground station; 245 the MQTT bridge). Anyone else gets
+MAV_RESULT_DENIED and a STATUSTEXT (once per sender). A ground station with another id sets
+``SYSID_MYGCS`` to it (from an accepted one, or in the scenario's ``[params]``). The same rule
+guards the vessel's other writes: mission uploads and clears (``CommandSenders`` is the
+mission server's ``accept_from``: MAV_MISSION_DENIED) and PARAM_SET (the value in force is
+sent back, unchanged).
 """
 
 from __future__ import annotations
@@ -32,6 +44,7 @@ from autopilot.mavlink.link import Address
 from autopilot.mavlink.modes import Mode, mode_name
 from autopilot.vessel.output import CoreOutput, Link, To
 from autopilot.vessel.parameters import for_vessel
+from autopilot.vessel.senders import READ_ONLY_COMMANDS, sender_may_command
 from autopilot.vessel.streams import REQUESTABLE
 
 if TYPE_CHECKING:
@@ -63,6 +76,8 @@ class CommandService:
 
     def __init__(self, core: "VesselCore") -> None:
         self.core = core
+        #: senders refused (each reported once)
+        self.refused_senders: set[int] = set()
         self._handlers: dict[int, Callable[[CoreOutput, Params4, float], Outcome]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._arm,
             mavlink.MAV_CMD_DO_SET_MODE: self._set_mode_command,
@@ -82,23 +97,40 @@ class CommandService:
         """A message of :data:`COMMAND_MESSAGES` from the ground station at ``addr``."""
         mtype = msg.get_type()
         sysid = self.core.sysid
+        src = msg.get_srcSystem()
+        trusted = sender_may_command(src, mygcs_sysid=int(self.core.params["SYSID_MYGCS"]))
         if mtype == "SET_MODE":
             if msg.target_system == sysid:
-                result = self.set_mode(out, msg.base_mode, msg.custom_mode, now)
+                result = self.set_mode(out, msg.base_mode, msg.custom_mode, now) if trusted else self.refuse(out, src)
                 out.send(Link.GCS, mavlink.MAVLink_command_ack_message(
                     mavlink.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
         elif mtype == "MISSION_SET_CURRENT":
             if msg.target_system in (0, sysid):
-                self.set_current(out, msg.seq, now)
+                if trusted:
+                    self.set_current(out, msg.seq, now)
+                else:
+                    self.refuse(out, src)
         elif for_vessel(msg, sysid):
             command = int(msg.command)
             handler = self._handlers.get(command)
-            result, follow_up = (mavlink.MAV_RESULT_UNSUPPORTED, None) if handler is None else handler(
-                out, (msg.param1, msg.param2, msg.param3, msg.param4), now)
+            if handler is not None and not trusted and command not in READ_ONLY_COMMANDS:
+                result, follow_up = self.refuse(out, src), None
+            else:
+                result, follow_up = (mavlink.MAV_RESULT_UNSUPPORTED, None) if handler is None else handler(
+                    out, (msg.param1, msg.param2, msg.param3, msg.param4), now)
             out.send(Link.GCS, mavlink.MAVLink_command_ack_message(
                 command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
             if follow_up is not None:
                 out.send(Link.GCS, follow_up, addr)
+
+    def refuse(self, out: CoreOutput, src_sysid: int) -> int:
+        """MAV_RESULT_DENIED for a sender that may not command; a STATUSTEXT the first time."""
+        if src_sysid not in self.refused_senders:
+            self.refused_senders.add(src_sysid)
+            self.core.announce(out, mavlink.MAV_SEVERITY_WARNING,
+                               f"Command refused from system {src_sysid}: not a ground station (SYSID_MYGCS "
+                               f"{int(self.core.params['SYSID_MYGCS'])}, or 245-255)")
+        return mavlink.MAV_RESULT_DENIED
 
     # -- mode and mission item -------------------------------------------------------------------
     def set_mode(self, out: CoreOutput, base_mode: int, custom_mode: int, now: float) -> int:

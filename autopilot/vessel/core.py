@@ -17,14 +17,17 @@ What the vessel does, by link:
   answered, first in the same output, by exactly one HIL_ACTUATOR_CONTROLS with the same
   ``time_usec`` (the lockstep); a state with non-finite fields is counted
   (:attr:`VesselCore.invalid_states`) and answered with neutral controls. OBSTACLE_DISTANCE is
-  the sensor's scan. A HEARTBEAT goes to the simulator at start, at 1 Hz and on mode changes.
+  the sensor's scan. Both pass :mod:`autopilot.vessel.sim_link`'s gate first (the simulator's
+  identity, its learned address, plausible stamps): a frame it drops is counted, not answered,
+  and the first drop of each kind is a STATUSTEXT. A HEARTBEAT goes to the simulator at start, at 1 Hz and on mode changes.
 - **ground stations**: the mission protocol (:mod:`autopilot.vessel.missions`), commands
   (:mod:`autopilot.vessel.commands`), parameters (:mod:`autopilot.vessel.parameters`);
   telemetry and STATUSTEXT to every ground station (:mod:`autopilot.vessel.streams`).
 - **peers**: the other vessels' GLOBAL_POSITION_INT into the :class:`PeerTable` (stamped on
-  receipt with the vessel's clock; from a sysid not in the scenario or with bad fields counted
-  in :attr:`VesselCore.invalid_peer_messages`), this vessel's to the fleet at 5 Hz of simulation
-  time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`).
+  receipt with the vessel's clock; from a sysid not in the scenario, from an address other than
+  the one that peer's first message came from (:mod:`autopilot.vessel.peer_link`) or with bad
+  fields counted in :attr:`VesselCore.invalid_peer_messages`; positions bounded by the table),
+  this vessel's to the fleet at 5 Hz of simulation time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`).
 
 The vessel's clock (:meth:`VesselCore.vessel_time_s`) is simulation time (HIL ``time_usec``)
 while states come within ``SIM_TIMEOUT_S``, else host time since :meth:`VesselCore.start`;
@@ -42,7 +45,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.formation.peers import PeerState, PeerTable
+from autopilot.formation.peers import SPEED_MARGIN, PeerState, PeerTable
 from autopilot.mavlink import telemetry
 from autopilot.mavlink.hil import decode_hil_state, decode_obstacle_distance, encode_actuators
 from autopilot.mavlink.link import Address
@@ -60,8 +63,10 @@ from autopilot.vessel.missions import MissionService
 from autopilot.vessel.output import CoreOutput, Link, PeerId, To, Transmit
 from autopilot.vessel.parameters import PARAM_MESSAGES, ParameterService
 from autopilot.vessel.params import Params
+from autopilot.vessel.peer_link import PeerAddresses
 from autopilot.vessel.pilot import Pilot
 from autopilot.vessel.route_delivery import RouteDelivery, RouteReceiver
+from autopilot.vessel.sim_link import SimLinkGate, SimLinkLimits
 from autopilot.vessel.streams import GroundStations, Telemetry
 
 __all__ = ["CoreOutput", "Link", "PeerId", "PlanJob", "To", "Transmit", "VesselCore", "VesselStore", "plan_route"]
@@ -134,9 +139,10 @@ class VesselCore:
         self.ground_stations = GroundStations(ground_stations)
         self.missions = MissionService(self, store=store)
         self.commands = CommandService(self)
-        self.peers = PeerTable()
+        self.peers = PeerTable(max_speed_mps=SPEED_MARGIN * max(self.params["SPD_MAX"], self.params["FORM_SPD_MAX"]))
         self.pilot = Pilot.for_vessel(scenario, sysid=sysid, params=self.params, helm=self.helm, peers=self.peers)
         self.peer_sysids = frozenset(v.sysid for v in scenario.vessels if v.sysid != sysid)
+        self.peer_addresses = PeerAddresses()
         followers = tuple(v.sysid for v in scenario.followers) if self.pilot.leader is not None else ()
         self.route_delivery = RouteDelivery(self, followers=followers) if followers else None
         self.route_receiver = (None if self.pilot.follower is None
@@ -147,6 +153,7 @@ class VesselCore:
         #: the throttle last commanded, [-1, 1] (VFR_HUD)
         self.throttle = 0.0
         self.invalid_states = 0
+        self.sim_link = SimLinkGate(SimLinkLimits(step_max_s=scenario.sim.step_s))
         self.invalid_peer_messages = 0
         self._boot_s: float | None = None
         self._next_sim_heartbeat_s: float | None = None
@@ -184,6 +191,9 @@ class VesselCore:
             self._boot(now)
         if link is Link.SIM:
             mtype = message.get_type()
+            if mtype in ("HIL_STATE_QUATERNION", "OBSTACLE_DISTANCE") and not self._sim_frame_admitted(
+                    out, message, addr, now):
+                return out
             if mtype == "HIL_STATE_QUATERNION":
                 self._on_hil_state(out, message, now)
             elif mtype == "OBSTACLE_DISTANCE":
@@ -292,6 +302,20 @@ class VesselCore:
         self._boot_s = now
         self._next_sim_heartbeat_s = now + SIM_HEARTBEAT_PERIOD_S
 
+    def _sim_frame_admitted(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> bool:
+        """The simulator-link gate (:mod:`autopilot.vessel.sim_link`); the first drop of each
+        kind is reported."""
+        is_state = msg.get_type() == "HIL_STATE_QUATERNION"
+        drop = self.sim_link.admit(src_sysid=msg.get_srcSystem(), src_compid=msg.get_srcComponent(), addr=addr,
+                                   time_s=msg.time_usec * 1e-6, link_live=self.failsafes.sim_live(now),
+                                   is_state=is_state)
+        if drop is None:
+            return True
+        if self.sim_link.dropped[drop] == 1:
+            self.announce(out, mavlink.MAV_SEVERITY_WARNING, f"Simulator link: dropped a frame {drop.value} "
+                                                             f"(from {addr[0]}:{addr[1]}); further ones are counted")
+        return False
+
     def _on_hil_state(self, out: CoreOutput, msg: mavlink.MAVLink_message, now: float) -> None:
         time_usec = int(msg.time_usec)
         nav = decode_hil_state(msg, self.chart.geo)
@@ -329,6 +353,9 @@ class VesselCore:
         src = msg.get_srcSystem()
         if src == self.sysid:
             return
+        if src in self.peer_sysids and not self.peer_addresses.admit(src, addr, now):
+            self.invalid_peer_messages += 1  # another address claiming a peer's sysid
+            return
         mtype = msg.get_type()
         if mtype in PROTOCOL_MESSAGES:
             if self.route_receiver is not None:
@@ -345,6 +372,6 @@ class VesselCore:
         try:
             self.peers.update(PeerState(sysid=src, xy_m=self.chart.local_of(report.lat_deg, report.lon_deg),
                                         velocity_xy_mps=report.vel_en_mps, heading_rad=report.course_or_heading_rad,
-                                        time_s=self.vessel_time_s(now)))
+                                        time_s=self.vessel_time_s(now)), now_s=self.vessel_time_s(now))
         except ValueError:
             self.invalid_peer_messages += 1

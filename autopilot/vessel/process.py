@@ -76,7 +76,7 @@ class VesselProcess:
         self.options = options
         self.sysid = options.sysid
         self.ports = ports = options.ports
-        self.core = VesselCore(scenario=options.scenario, sysid=self.sysid, store=StateDir(path=options.state_dir),
+        self.core = VesselCore(scenario=options.scenario, sysid=self.sysid, store=StateDir.opened(options.state_dir),
                                ground_stations=[(ports.host, ports.gcs_output)], fleet_id=options.fleet_id,
                                resume=options.resume)
         self._fleet: list[Address] = [(ports.host, ports.vessel_peer(s)) for s in sorted(self.core.peer_sysids)]
