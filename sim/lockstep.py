@@ -59,6 +59,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
 from autopilot.mavlink.link import Address, MavEndpoint
+from autopilot.mavlink.signing import wall_clock_setup
 from autopilot.mavlink.modes import mode_name
 from autopilot.ports import FleetPorts
 from sim.world import EventLog, TrajectoryWriter, World
@@ -89,6 +90,9 @@ class LockstepParams:
     record_interval_s: float = 1.0
     #: interval of the progress line on stderr, s
     progress_interval_s: float = 5.0
+    #: the fleet's MAVLink signing key (32 bytes; None: unsigned): the HIL link signs with it
+    #: and takes only what is signed with it (autopilot.mavlink.signing)
+    signing_key: bytes | None = None
 
     def __post_init__(self) -> None:
         def check(name: str, ok: bool, what: str) -> None:
@@ -221,7 +225,7 @@ class LockstepSimulator:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._endpoint = await MavEndpoint.open(
             sysid=SIM_SYSID, compid=SIM_COMPID, local_addr=(ports.host, ports.sim_hil),
-            on_message=self._on_message, name="sim",
+            on_message=self._on_message, name="sim", signing=wall_clock_setup(self.params.signing_key),
         )
         trajectory = TrajectoryWriter(self.out_dir / "trajectory.csv")
         self._events = EventLog(self.out_dir / "sim-events.jsonl")

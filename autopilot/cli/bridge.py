@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from autopilot.cli import EXIT_OK, BadInput
+from autopilot.cli.passphrase import add_signing_option
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -27,6 +28,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="state messages kept while the broker is away (oldest dropped first; default 600)")
     p.add_argument("--reconnect-max-s", type=float, default=None, metavar="S",
                    help="cap of the reconnection backoff after the broker goes away (default 10)")
+    add_signing_option(p)
     p.set_defaults(handler=main)
 
 
@@ -37,9 +39,11 @@ def main(args: argparse.Namespace) -> int:
     import sys
 
     from autopilot.ground.bridge import BridgeParams, BridgeSetup, check_fleet_name, parse_mqtt_url, run_bridge
+    from autopilot.cli.passphrase import signing_key
     from autopilot.ports import FleetPorts
     from autopilot.scenario import load_scenario
 
+    key = signing_key(args)
     try:
         host, port = parse_mqtt_url(args.mqtt)
     except ValueError as exc:
@@ -68,7 +72,7 @@ def main(args: argparse.Namespace) -> int:
         raise BadInput(str(exc)) from None
     setup = BridgeSetup(mqtt_host=host, mqtt_port=port, fleet=fleet, scenario=scenario,
                         ports=FleetPorts(port_base=args.port_base), connect_url=args.connect,
-                        sim_events_path=args.sim_events)
+                        sim_events_path=args.sim_events, signing_key=key)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="fleetpilot bridge: %(message)s")
 
     async def serve() -> None:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, TextIO
 
 from autopilot.cli import EXIT_FAILED, EXIT_OK, BadInput
+from autopilot.cli.passphrase import add_signing_option, signing_key
 
 if TYPE_CHECKING:
     from autopilot.ground.progress import FleetSnapshot, FollowerRow, ViewGeometry
@@ -41,6 +42,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("gcs", help="ground station: upload a mission, arm, start, hold, watch",
                                    description=__doc__.splitlines()[0])
     common = argparse.ArgumentParser(add_help=False)
+    add_signing_option(common)
     common.add_argument("--connect", default=DEFAULT_CONNECT, metavar="URL",
                         help=f"udpin:HOST:PORT or udpout:HOST:PORT (default {DEFAULT_CONNECT})")
     common.add_argument("--wait-s", type=float, default=5.0, metavar="S",
@@ -98,6 +100,7 @@ def main(args: argparse.Namespace) -> int:
 
     # everything the user gave is checked before a socket is opened
     connection = parse_connect(args.connect)
+    args.signing_key = signing_key(args)
     if not (args.wait_s > 0 and math.isfinite(args.wait_s)):
         raise BadInput(f"--wait-s must be a positive number of seconds, got {args.wait_s:g}")
     sysid = getattr(args, "sysid", None)
@@ -126,7 +129,8 @@ async def _run(args: argparse.Namespace, *, connection: Connection, mission, sce
     view = FleetView(stream=sys.stdout, live=sys.stdout.isatty()) if args.action == "watch" else None
     try:
         gcs = await GroundStation.open(local_addr=connection.local_addr, remote_addr=connection.remote_addr,
-                                       on_event=view.event if view is not None else None)
+                                       on_event=view.event if view is not None else None,
+                                       signing_key=args.signing_key)
     except OSError as exc:
         hint = " (is another ground station listening there?)" if connection.local_addr else ""
         print(f"{prog}: cannot open {connection.url}: {exc.strerror or exc}{hint}", file=sys.stderr)

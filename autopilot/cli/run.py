@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from autopilot.cli import EXIT_FAILED, EXIT_OK, BadInput
+from autopilot.cli.passphrase import add_signing_option, signing_passphrase
 
 #: ``--port-base`` range: every port of the fleet (14500..15255 + N) stays below 65536
 PORT_BASE_MAX = 50_000
@@ -46,16 +47,19 @@ def add_fleet_arguments(p: argparse.ArgumentParser, *, speedup_default: str) -> 
     p.add_argument("--port-base", type=int, default=0, metavar="N", help="shift every port of the fleet by N")
     p.add_argument("--mqtt", default=None, metavar="URL",
                    help="also publish the fleet to an MQTT broker, e.g. mqtt://127.0.0.1:1883 (fleetpilot bridge)")
+    add_signing_option(p)
 
 
 def check_fleet_arguments(args: argparse.Namespace):
     """Load and check everything the fleet's processes will be given (raises ScenarioError /
-    BadInput: one line, exit 2, before anything starts); returns the scenario."""
+    BadInput: one line, exit 2, before anything starts); returns the scenario. The signing
+    passphrase (None: unsigned) is left in ``args.signing_passphrase``."""
     from autopilot.ground.launcher import speedup_arg
     from autopilot.vessel.params import params_for_vessel
     from autopilot.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    args.signing_passphrase = signing_passphrase(args)
     params_for_vessel(scenario)  # the vessels' parameters: a bad [params] table is bad input too
     try:
         speedup_arg(args.speedup)
@@ -113,7 +117,7 @@ def main(args: argparse.Namespace) -> int:
     check_out_dir(out)
     options = RunOptions(scenario_path=args.scenario, scenario=scenario, out_dir=out, port_base=args.port_base,
                          speedup=args.speedup, timeout_s=args.timeout_s, plots=not args.no_plots,
-                         mqtt_url=args.mqtt)
+                         mqtt_url=args.mqtt, signing_passphrase=args.signing_passphrase)
     view = FleetView(stream=sys.stdout, live=sys.stdout.isatty(), period_s=5.0)
     print(f"fleetpilot run: {scenario.name}: {len(scenario.vessels)} vessel(s), speedup {args.speedup}, "
           f"outputs in {out}", flush=True)

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from autopilot.cli import EXIT_FAILED, EXIT_OK, BadInput
+from autopilot.cli.passphrase import add_signing_option, signing_key
 
 
 def _speedup(text: str) -> float | None:
@@ -64,6 +65,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--range-noise-m", type=_seconds(False), default=0.0, metavar="M",
                    help="standard deviation of Gaussian range-sensor noise, m, seeded by the scenario's "
                         "sim.seed (default 0)")
+    add_signing_option(p)
     p.set_defaults(handler=main)
 
 
@@ -82,7 +84,7 @@ def main(args: argparse.Namespace) -> int:
         params = LockstepParams(
             port_base=args.port_base, speedup=args.speedup, duration_s=args.duration_s,
             start_timeout_s=args.start_timeout_s, reply_timeout_s=args.reply_timeout_s,
-            record_interval_s=args.record_interval_s,
+            record_interval_s=args.record_interval_s, signing_key=signing_key(args),
         )
         sensor = RangeSensorParams(range_m=scenario.sensing.range_m, noise_std_m=args.range_noise_m)
     except ValueError as exc:

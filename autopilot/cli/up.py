@@ -36,18 +36,20 @@ def main(args: argparse.Namespace) -> int:
 
 
 async def _up(args: argparse.Namespace, scenario, out) -> int:
-    from autopilot.ground.launcher import FleetProcesses
+    from autopilot.ground.launcher import FleetProcesses, signing_key_of
     from autopilot.ground.station import GcsError, GroundStation
     from autopilot.ports import FleetPorts
 
     ports = FleetPorts(port_base=args.port_base)
     processes = FleetProcesses(scenario_path=args.scenario, scenario=scenario, ports=ports, out_dir=out,
-                               speedup=args.speedup, mqtt_url=args.mqtt)
+                               speedup=args.speedup, mqtt_url=args.mqtt,
+                               signing_passphrase=args.signing_passphrase)
     sysids = [v.sysid for v in scenario.vessels]
     try:
         processes.start()
         # a probe from an ephemeral port: the ground-station output stays free for the user's GCS
-        probe = await GroundStation.open(vessel_addrs={s: (ports.host, ports.vessel_gcs(s)) for s in sysids})
+        probe = await GroundStation.open(vessel_addrs={s: (ports.host, ports.vessel_gcs(s)) for s in sysids},
+                                         signing_key=signing_key_of(args.signing_passphrase))
         try:
             async with asyncio.TaskGroup() as tg:
                 heartbeat = tg.create_task(probe.heartbeat_loop(), name="probe-heartbeat")

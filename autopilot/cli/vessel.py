@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from autopilot.cli import BadInput
+from autopilot.cli.passphrase import add_signing_option, signing_key
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -22,6 +23,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--state-dir", type=Path, default=None,
                    help="where mission.json and params.json live (default runs/state/<scenario>-p<port-base>/vessel-<sysid>)")
     p.add_argument("--tlog", type=Path, default=None, help="record the ground-station link's MAVLink traffic here")
+    add_signing_option(p)
     p.set_defaults(handler=main)
 
 
@@ -33,6 +35,7 @@ def main(args: argparse.Namespace) -> int:
     from autopilot.vessel.process import VesselOptions, default_state_dir, run_vessel
 
     scenario = load_scenario(args.scenario)
+    key = signing_key(args)
     try:
         scenario.vessel(args.sysid)
     except KeyError:
@@ -46,7 +49,7 @@ def main(args: argparse.Namespace) -> int:
     ports = FleetPorts(port_base=args.port_base)
     state_dir = args.state_dir or default_state_dir(scenario, sysid=args.sysid, port_base=args.port_base)
     options = VesselOptions(scenario=scenario, sysid=args.sysid, ports=ports, state_dir=state_dir,
-                            tlog_path=args.tlog)
+                            tlog_path=args.tlog, signing_key=key)
     try:
         return asyncio.run(run_vessel(options))
     except OSError as exc:

@@ -149,6 +149,8 @@ class BridgeSetup:
     #: without a scenario: a pymavlink-style UDP URL (autopilot.mavlink.link.parse_udp_url)
     connect_url: str | None = None
     sim_events_path: Path | None = None
+    #: the fleet's MAVLink signing key (None: unsigned)
+    signing_key: bytes | None = None
 
 
 def parse_mqtt_url(url: str) -> tuple[str, int]:
@@ -259,7 +261,8 @@ class Bridge:
             mode, addr = parse_udp_url(self.setup.connect_url or f"udpin:0.0.0.0:{self.setup.ports.gcs_output}")
             local, remote = (addr, None) if mode == "udpin" else ((self.setup.ports.host, 0), addr)
         station = await _ObservedStation.open(local_addr=local, remote_addr=remote, vessel_addrs=self._vessel_addrs,
-                                              params=gcs_params, on_event=self._on_status_event)
+                                              params=gcs_params, on_event=self._on_status_event,
+                                              signing_key=self.setup.signing_key)
         station.observer = self._on_vessel_message
         self.station = station
 

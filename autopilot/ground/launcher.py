@@ -90,6 +90,9 @@ class FleetProcesses:
     out_dir: Path
     speedup: str = "max"
     mqtt_url: str | None = None  # also start the MQTT bridge (autopilot.ground.bridge), not critical
+    #: the fleet's signing passphrase (None: unsigned): handed to every child in its
+    #: environment (FLEETPILOT_SIGNING_PASSPHRASE), never on a command line that ps shows
+    signing_passphrase: str | None = field(default=None, repr=False)
     children: list[_Child] = field(default_factory=list)
 
     def commands(self) -> list[tuple[str, list[str]]]:
@@ -115,11 +118,12 @@ class FleetProcesses:
         """Start every process (each in a new session: its own process group, away from the
         terminal's Ctrl-C, which this launcher handles)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        env = child_environment(self.signing_passphrase)
         for name, argv in self.commands():
             log = open(self.out_dir / f"{name}.log", "w", encoding="utf-8")
             try:
                 popen = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                         start_new_session=True)
+                                         start_new_session=True, env=env)
             except BaseException:
                 log.close()
                 raise
@@ -167,6 +171,18 @@ class FleetProcesses:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(c.popen.pid, signal.SIGKILL)
             c.log.close()
+
+
+def child_environment(signing_passphrase: str | None) -> dict[str, str]:
+    """The children's environment: ours, with the fleet's passphrase in
+    FLEETPILOT_SIGNING_PASSPHRASE (or without that variable for an unsigned fleet)."""
+    from autopilot.mavlink.signing import PASSPHRASE_ENV
+
+    env = dict(os.environ)
+    env.pop(PASSPHRASE_ENV, None)
+    if signing_passphrase is not None:
+        env[PASSPHRASE_ENV] = signing_passphrase
+    return env
 
 
 # ------------------------------------------------------------------------------------------------
@@ -278,6 +294,7 @@ class RunOptions:
     timeout_s: float | None = None  # None: the scenario's time limit + WALL_TIMEOUT_MARGIN_S
     plots: bool = True
     mqtt_url: str | None = None  # publish the fleet to this MQTT broker (autopilot.ground.bridge)
+    signing_passphrase: str | None = field(default=None, repr=False)  # None: an unsigned fleet
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -335,7 +352,8 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
     vessel_addrs = {v.sysid: (ports.host, ports.vessel_gcs(v.sysid)) for v in scenario.vessels}
     try:
         gcs = await GroundStation.open(local_addr=(ports.host, ports.gcs_output), vessel_addrs=vessel_addrs,
-                                       tlog_dir=out_dir, on_event=recorder, wake_interval_s=GCS_WAKE_INTERVAL_S)
+                                       tlog_dir=out_dir, on_event=recorder, wake_interval_s=GCS_WAKE_INTERVAL_S,
+                                       signing_key=signing_key_of(options.signing_passphrase))
     except OSError as exc:
         recorder.close()
         raise FleetError(f"cannot listen on the ground-station port {ports.host}:{ports.gcs_output} "
@@ -344,7 +362,8 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
         view.set_geometry(ViewGeometry.of(leader=scenario.leader.sysid, mission=scenario_mission(scenario),
                                           scenario=scenario))
     processes = FleetProcesses(scenario_path=options.scenario_path, scenario=scenario, ports=ports,
-                               out_dir=out_dir, speedup=options.speedup, mqtt_url=options.mqtt_url)
+                               out_dir=out_dir, speedup=options.speedup, mqtt_url=options.mqtt_url,
+                               signing_passphrase=options.signing_passphrase)
     interrupted = False
     try:
         async with asyncio.TaskGroup() as tg:
@@ -386,6 +405,12 @@ async def _stop_uncancellable(processes: FleetProcesses) -> None:
     except asyncio.CancelledError:
         processes.kill_now()
         raise
+
+
+def signing_key_of(passphrase: str | None) -> bytes | None:
+    from autopilot.mavlink.signing import key_of_passphrase
+
+    return None if passphrase is None else key_of_passphrase(passphrase)
 
 
 def speedup_arg(text: str) -> str:

@@ -37,6 +37,7 @@ from autopilot.ground.mission_transfers import MissionTransfers
 from autopilot.ground.vessel_telemetry import VESSEL_COMPID, StatusEvent, StatusTextJoiner, VesselTelemetry
 from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.mavlink.modes import Mode, mode_number
+from autopilot.mavlink.signing import wall_clock_setup
 from autopilot.mavlink.tlog import TlogWriter
 
 #: messages after which a watcher looks again (they change a mode or a mission's progress)
@@ -101,6 +102,7 @@ class GroundStation(MissionTransfers):
         on_event: Callable[[StatusEvent], None] | None = None,
         params: GcsParams = GcsParams(),
         wake_interval_s: float = 0.0,
+        signing_key: bytes | None = None,
     ) -> "GroundStation":
         """Bind ``local_addr`` (``udpin:``; an ephemeral loopback port if None) and, for
         ``udpout:``, send to ``remote_addr``. ``vessel_addrs`` fixes where commands to a sysid
@@ -109,11 +111,12 @@ class GroundStation(MissionTransfers):
         batches, at most one wake of this process per interval (wall s;
         :meth:`autopilot.mavlink.link.MavEndpoint.open`): for a fleet stepping many times faster than
         real time, whose telemetry would otherwise wake the ground station thousands of times a
-        second. Raises OSError if the port cannot be bound."""
+        second. ``signing_key``: sign with it and take only what is signed with it (the
+        fleet's key; timestamps from the wall clock). Raises OSError if the port cannot be bound."""
         gcs = cls(params=params, vessel_addrs=vessel_addrs or {}, tlog_dir=tlog_dir, on_event=on_event)
         gcs.link = await MavEndpoint.open(sysid=params.sysid, compid=params.compid, local_addr=local_addr,
                                           remote_addr=remote_addr, on_message=gcs._handle, name="gcs",
-                                          wake_interval_s=wake_interval_s)
+                                          wake_interval_s=wake_interval_s, signing=wall_clock_setup(signing_key))
         return gcs
 
     async def close(self) -> None:

@@ -24,6 +24,14 @@ telemetry message; a datagram after a quiet interval is still read at once. With
 
 Sending encodes with the endpoint's own sysid/compid and sequence number (MAVLink 2, common
 dialect; :func:`autopilot.mavlink.codec.frame_of` for frames given by constructor arguments).
+
+Signing (:mod:`autopilot.mavlink.signing`): an endpoint given a
+:class:`~autopilot.mavlink.signing.SigningSetup` (at :meth:`MavEndpoint.open` or later with
+:meth:`MavEndpoint.set_signing`) signs every frame it sends with its key, link id and a
+timestamp kept at or above the wall clock's, and accepts only messages signed with the key
+(RADIO_STATUS and RADIO excepted) whose timestamps move forward per stream; every datagram then
+goes to pymavlink's parser, which enforces this (the fast path decodes unsigned frames only).
+What the policy refuses is counted in :attr:`LinkStats.signing_refused`, not as invalid.
 An optional :class:`autopilot.mavlink.tlog.TlogWriter` records every message in and out.
 """
 
@@ -32,12 +40,15 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.codec import decode_datagram, frame_of
+from autopilot.mavlink.signing import (WALL_CLOCK_REFRESH_S, SigningMAVLink, SigningSetup, apply_signing,
+                                       signing_timestamp)
 from autopilot.mavlink.tlog import TlogWriter
 
 Address = tuple[str, int]
@@ -68,6 +79,8 @@ class LinkStats:
     wakes: int = 0
     datagrams_out: int = 0
     bytes_out: int = 0
+    #: messages refused by the signing policy (unsigned, wrongly signed, replayed)
+    signing_refused: int = 0
 
     def as_dict(self) -> dict[str, int | dict[str, int]]:
         """The counters as plain JSON-able values (``by_type_in`` sorted by type)."""
@@ -75,7 +88,7 @@ class LinkStats:
                 "messages_in": self.messages_in,
                 "invalid_datagrams": self.invalid_datagrams, "datagrams_out": self.datagrams_out,
                 "bytes_out": self.bytes_out, "messages_out": self.messages_out, "send_errors": self.send_errors,
-                "by_type_in": dict(sorted(self.by_type_in.items()))}
+                "signing_refused": self.signing_refused, "by_type_in": dict(sorted(self.by_type_in.items()))}
 
 
 class MavEndpoint(asyncio.DatagramProtocol):
@@ -98,6 +111,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
         name: str,
         sock: socket.socket | None = None,
         wake_interval_s: float = 0.0,
+        signing: SigningSetup | None = None,
     ) -> None:
         self.name = name
         self.sysid = sysid
@@ -112,8 +126,10 @@ class MavEndpoint(asyncio.DatagramProtocol):
         self._wake_interval_s = wake_interval_s
         self._resume_handle: asyncio.TimerHandle | None = None
         self._closed = asyncio.get_running_loop().create_future()
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav = SigningMAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self._next_clock_refresh_s = 0.0
+        self.set_signing(signing)
 
     # -- life cycle ---------------------------------------------------------------------------
     @classmethod
@@ -128,6 +144,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
         tlog: TlogWriter | None = None,
         name: str = "link",
         wake_interval_s: float = 0.0,
+        signing: SigningSetup | None = None,
     ) -> "MavEndpoint":
         """Bind ``local_addr`` (or an ephemeral loopback port) and return the endpoint.
 
@@ -135,7 +152,9 @@ class MavEndpoint(asyncio.DatagramProtocol):
         reply goes to whoever sent last. ``wake_interval_s`` (wall s, >= 0, ``math.inf`` for
         never): the shortest time between two wakes of this endpoint by incoming datagrams (see
         the module's docstring); 0, the default, reads each datagram as it comes. Raises
-        OSError if the address cannot be bound, ValueError for a bad ``wake_interval_s``."""
+        OSError if the address cannot be bound, ValueError for a bad ``wake_interval_s``.
+        ``signing``: sign and check with this key and link id (None: unsigned, as MAVLink 2
+        without signing)."""
         if not wake_interval_s >= 0.0:
             raise ValueError(f"wake_interval_s must be >= 0 s (or math.inf), got {wake_interval_s!r}")
         host, port = local_addr or ("127.0.0.1", 0)
@@ -149,7 +168,8 @@ class MavEndpoint(asyncio.DatagramProtocol):
             loop = asyncio.get_running_loop()
             _, protocol = await loop.create_datagram_endpoint(
                 lambda: cls(sysid=sysid, compid=compid, on_message=on_message, default_remote=remote_addr,
-                            tlog=tlog, name=name, sock=sock, wake_interval_s=wake_interval_s),
+                            tlog=tlog, name=name, sock=sock, wake_interval_s=wake_interval_s,
+                            signing=signing),
                 sock=sock,
             )
         except BaseException:
@@ -166,6 +186,16 @@ class MavEndpoint(asyncio.DatagramProtocol):
 
     def set_handler(self, on_message: MessageHandler | None) -> None:
         self._on_message = on_message
+
+    def set_signing(self, setup: SigningSetup | None) -> None:
+        """Sign (and require signatures) with ``setup`` from now on; None: unsigned again."""
+        apply_signing(self.mav, setup)
+        self._next_clock_refresh_s = 0.0
+
+    @property
+    def signing_timestamp(self) -> int:
+        """The timestamp the next signed frame gets (10 us units since 2015; 0 unsigned)."""
+        return self.mav.signing.timestamp if self.mav.signing.secret_key is not None else 0
 
     def close(self) -> None:
         if self._resume_handle is not None:
@@ -233,19 +263,25 @@ class MavEndpoint(asyncio.DatagramProtocol):
     def _handle_datagram(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
-        msgs = decode_datagram(data) if self.mav.signing.secret_key is None else None
+        signing = self.mav.signing
+        # with a key, never the fast path: pymavlink's parser checks every signature
+        msgs = decode_datagram(data) if signing.secret_key is None else None
+        refused = 0
         if msgs is None:
+            rejected_before = signing.reject_count
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises a few non-MAVError types on hostile input
                 msgs = None
             finally:
                 self._reset_parser()
+                refused = signing.reject_count - rejected_before
+                self.stats.signing_refused += refused
         if msgs is None:
             self.stats.invalid_datagrams += 1
             return
         good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-        if len(good) != len(msgs) or not msgs:
+        if len(good) + refused != len(msgs) or not msgs:
             self.stats.invalid_datagrams += 1
         if not good:
             return
@@ -268,7 +304,15 @@ class MavEndpoint(asyncio.DatagramProtocol):
     # -- sending ------------------------------------------------------------------------------
     def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
         """The frame of ``msg`` with this endpoint's next sequence number (pymavlink's ``pack``
-        uses ``mav.seq`` but, unlike its ``MAVLink.send``, does not advance it)."""
+        uses ``mav.seq`` but, unlike its ``MAVLink.send``, does not advance it); signed if the
+        endpoint signs, its timestamp first raised to the wall clock's every
+        WALL_CLOCK_REFRESH_S (a receiver takes a new stream only within 60 s of its own)."""
+        signing = self.mav.signing
+        if signing.sign_outgoing:
+            now = time.monotonic()
+            if now >= self._next_clock_refresh_s:
+                self._next_clock_refresh_s = now + WALL_CLOCK_REFRESH_S
+                signing.timestamp = max(signing.timestamp, signing_timestamp(time.time()))
         frame = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return frame

@@ -53,6 +53,7 @@ from autopilot.scenario import Scenario
 from autopilot.state import NavState, SectorScan
 from autopilot.vessel.commands import COMMAND_MESSAGES, CommandService
 from autopilot.vessel.failsafe import Failsafes
+from autopilot.vessel.link_signing import SIGNING_MESSAGES, SigningService, VesselSigning
 from autopilot.vessel.missions import MissionService
 from autopilot.vessel.output import CoreOutput, Link, PeerId, To, Transmit
 from autopilot.vessel.parameters import PARAM_MESSAGES, ParameterService
@@ -113,10 +114,11 @@ class PlanJob:
 
 class VesselCore:
     """One vessel, sans I/O (see the module's docstring). ``ground_stations``: addresses that
-    always get telemetry (the launcher's ground-station port), besides those heard."""
+    always get telemetry (the launcher's ground-station port), besides those heard; ``signing``:
+    the signing store and start key (:mod:`autopilot.vessel.link_signing`; None: in memory)."""
 
     def __init__(self, *, scenario: Scenario, sysid: int, store: VesselStore,
-                 ground_stations: Sequence[Address] = ()) -> None:
+                 ground_stations: Sequence[Address] = (), signing: VesselSigning | None = None) -> None:
         self.scenario, self.sysid = scenario, sysid
         self.chart = scenario.chart
         self.parameters = ParameterService(self, scenario=scenario, store=store)
@@ -126,6 +128,7 @@ class VesselCore:
         self.ground_stations = GroundStations(ground_stations)
         self.missions = MissionService(self, store=store)
         self.commands = CommandService(self)
+        self.signing = SigningService(self, signing=signing)
         self.peers = PeerTable()
         self.pilot = Pilot.for_vessel(scenario, sysid=sysid, params=self.params, helm=self.helm, peers=self.peers)
         self.peer_sysids = frozenset(v.sysid for v in scenario.vessels if v.sysid != sysid)
@@ -163,8 +166,9 @@ class VesselCore:
         """The boot: warnings about the state directory as STATUSTEXT, the first heartbeats."""
         out = CoreOutput()
         self._boot(now)
-        for text in self.parameters.warnings + self.missions.warnings:
+        for text in self.parameters.warnings + self.missions.warnings + self.signing.warnings:
             self.announce(out, mavlink.MAV_SEVERITY_WARNING, text)
+        self.signing.start(out, now)
         self.send_heartbeats(out)
         return out
 
@@ -194,6 +198,7 @@ class VesselCore:
         self.failsafes.handle_timer(out, now)
         self.ground_stations.expire(now)
         self.missions.handle_timer(out, now)
+        self.signing.handle_timer(out, now)
         for service in (self.route_receiver, self.route_delivery):
             if service is not None:
                 service.handle_timer(out, now)
@@ -211,7 +216,7 @@ class VesselCore:
         if self._boot_s is None:
             return None
         times = [self._next_sim_heartbeat_s, self.failsafes.next_timer(), self.ground_stations.next_timer(),
-                 self.missions.next_timer()]
+                 self.missions.next_timer(), self.signing.next_timer()]
         times += [s.next_timer() for s in (self.route_receiver, self.route_delivery) if s is not None]
         # wall-clock telemetry: once the simulator is silent, on the schedule (restarted on the switch)
         dead_s = self.failsafes.sim_dead_at_s()
@@ -309,6 +314,8 @@ class VesselCore:
             self.commands.handle(out, msg, addr, now)
         elif mtype in PARAM_MESSAGES:
             self.parameters.handle(out, msg, addr)
+        elif mtype in SIGNING_MESSAGES:
+            self.signing.handle(out, msg, now)
         # HEARTBEAT, REQUEST_DATA_STREAM (streams are fixed), FILE_TRANSFER_PROTOCOL (MAVProxy
         # falls back to PARAM_REQUEST_LIST) and anything else: heard, nothing to answer.
 

@@ -18,6 +18,7 @@ from autopilot.mavlink.link import Address
 
 if TYPE_CHECKING:
     from autopilot.vessel.core import PlanJob
+    from autopilot.vessel.link_signing import SigningChange
 
 
 class Link(enum.Enum):
@@ -57,24 +58,28 @@ class Transmit(NamedTuple):
 
 
 class CoreOutput:
-    """What one call of the core produced, in order: ``transmits``, ``plan_jobs``, ``log_lines``
+    """What one call of the core produced, in order: ``transmits``, ``plan_jobs``, ``log_lines``,
+    and ``signing``: a new signing key (or none) for every link, applied before the transmits
     (keyword-only; a plain slotted class: one is built per message the core takes)."""
 
-    __slots__ = ("transmits", "plan_jobs", "log_lines")
+    __slots__ = ("transmits", "plan_jobs", "log_lines", "signing")
 
     def __init__(self, *, transmits: list[Transmit] | None = None, plan_jobs: list["PlanJob"] | None = None,
-                 log_lines: list[str] | None = None) -> None:
+                 log_lines: list[str] | None = None, signing: "SigningChange | None" = None) -> None:
         self.transmits: list[Transmit] = [] if transmits is None else transmits
         self.plan_jobs: list["PlanJob"] = [] if plan_jobs is None else plan_jobs
         self.log_lines: list[str] = [] if log_lines is None else log_lines
+        self.signing = signing
 
     def __repr__(self) -> str:
-        return f"CoreOutput(transmits={self.transmits!r}, plan_jobs={self.plan_jobs!r}, log_lines={self.log_lines!r})"
+        return f"CoreOutput(transmits={self.transmits!r}, plan_jobs={self.plan_jobs!r}, log_lines={self.log_lines!r}, signing={self.signing!r})"
 
     def extend(self, other: "CoreOutput") -> None:
         self.transmits.extend(other.transmits)
         self.plan_jobs.extend(other.plan_jobs)
         self.log_lines.extend(other.log_lines)
+        if other.signing is not None:
+            self.signing = other.signing
 
     def send(self, link: Link, message: Any, to: Destination) -> None:
         self.transmits.append(Transmit(link, message, to))

@@ -17,7 +17,10 @@ each message to the core and send what it returns at once, so the lockstep answe
 the same callback), ``timer`` (sleeps until the core's next timer, at most
 :data:`TIMER_MAX_SLEEP_S` so new deadlines are seen, and flushes the tlog), ``planner`` (the
 core's plan jobs in a worker thread, each within :data:`PLAN_TIMEOUT_S`) and ``shutdown``
-(SIGINT/SIGTERM). Cancellation closes every socket and flushes the tlog. A bug raised in the
+(SIGINT/SIGTERM). Signing: the links open signed when the core has a key (each its own link id,
+:data:`LINK_IDS`), and take a new key (or none) the moment the core's output says so
+(``CoreOutput.signing``, before that output's messages go out); the timer loop tells the core
+the links' signing timestamps, which it persists. Cancellation closes every socket and flushes the tlog. A bug raised in the
 core (in a callback or a loop) is printed with its traceback and stops the process with status 1
 (never swallowed). The core's log lines go to stderr as ``vessel N: ...``.
 """
@@ -36,10 +39,13 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.link import Address, MavEndpoint, TlogWriter
+from autopilot.mavlink.signing import SigningSetup, signing_timestamp
 from autopilot.ports import FleetPorts
 from autopilot.scenario import Scenario
 from autopilot.vessel.core import CoreOutput, Link, PeerId, PlanJob, To, VesselCore, plan_route
+from autopilot.vessel.link_signing import SigningChange, VesselSigning
 from autopilot.vessel.persist import StateDir
+from autopilot.vessel.signing_store import SigningStore
 
 __all__ = ["PLAN_TIMEOUT_S", "VesselOptions", "VesselProcess", "default_state_dir", "plan_route", "run_vessel"]
 
@@ -51,6 +57,8 @@ TIMER_MAX_SLEEP_S = 0.1
 TLOG_FLUSH_S = 1.0
 EXIT_OK = 0
 EXIT_BUG = 1
+#: Each link's signing link id (a receiver keeps one timestamp per link id, sysid and compid).
+LINK_IDS = {Link.GCS: 0, Link.SIM: 1, Link.PEER: 2}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -60,6 +68,8 @@ class VesselOptions:
     ports: FleetPorts
     state_dir: Path
     tlog_path: Path | None = None
+    #: the fleet's signing key (SHA-256 of its passphrase); None: the stored one, if any
+    signing_key: bytes | None = None
 
 
 def default_state_dir(scenario: Scenario, *, sysid: int, port_base: int) -> Path:
@@ -75,7 +85,10 @@ class VesselProcess:
         self.sysid = options.sysid
         self.ports = ports = options.ports
         self.core = VesselCore(scenario=options.scenario, sysid=self.sysid, store=StateDir(path=options.state_dir),
-                               ground_stations=[(ports.host, ports.gcs_output)])
+                               ground_stations=[(ports.host, ports.gcs_output)],
+                               signing=VesselSigning(store=SigningStore(path=options.state_dir),
+                                                     start_key=options.signing_key,
+                                                     wall_timestamp=signing_timestamp(time.time())))
         self._fleet: list[Address] = [(ports.host, ports.vessel_peer(s)) for s in sorted(self.core.peer_sysids)]
         self._stop = asyncio.Event()
         self._exit_status = EXIT_OK
@@ -99,13 +112,17 @@ class VesselProcess:
         if self.options.tlog_path is not None:
             self._tlog = TlogWriter(self.options.tlog_path)
         host, ports = self.ports.host, self.ports
+        signing = self.core.signing.links_change(time.monotonic())  # open signed: nothing unsigned gets in
         try:
             self._gcs = await MavEndpoint.open(sysid=self.sysid, local_addr=(host, ports.vessel_gcs(self.sysid)),
-                                               on_message=self._on_gcs_message, tlog=self._tlog, name="gcs")
+                                               on_message=self._on_gcs_message, tlog=self._tlog, name="gcs",
+                                               signing=_setup(signing, Link.GCS))
             self._peer = await MavEndpoint.open(sysid=self.sysid, local_addr=(host, ports.vessel_peer(self.sysid)),
-                                                on_message=self._on_peer_message, name="peer")
+                                                on_message=self._on_peer_message, name="peer",
+                                                signing=_setup(signing, Link.PEER))
             self._sim = await MavEndpoint.open(sysid=self.sysid, remote_addr=(host, ports.sim_hil),
-                                               on_message=self._on_sim_message, name="sim")
+                                               on_message=self._on_sim_message, name="sim",
+                                               signing=_setup(signing, Link.SIM))
             self._dispatch(self.core.start(time.monotonic()))
             early, self._early = self._early or [], None
             for link, msg, addr in early:
@@ -129,8 +146,11 @@ class VesselProcess:
                 loop.remove_signal_handler(sig)
         return self._exit_status
 
+    def _endpoints(self) -> list[MavEndpoint]:
+        return [ep for ep in (self._sim, self._gcs, self._peer) if ep is not None]
+
     async def _close(self) -> None:
-        endpoints = [ep for ep in (self._sim, self._gcs, self._peer) if ep is not None]
+        endpoints = self._endpoints()
         for ep in endpoints:
             ep.close()
         for ep in endpoints:
@@ -168,6 +188,8 @@ class VesselProcess:
         next_flush_s = time.monotonic() + TLOG_FLUSH_S
         while True:
             now = time.monotonic()
+            if self.core.signing.key is not None:
+                self.core.signing.observe_timestamp(max(ep.signing_timestamp for ep in self._endpoints()), now)
             deadline = self.core.next_timer()
             delay = TIMER_MAX_SLEEP_S if deadline is None else min(TIMER_MAX_SLEEP_S, deadline - now)
             if delay > 0.0:
@@ -218,6 +240,9 @@ class VesselProcess:
         """Send the core's transmits in order, log its lines, queue its plan jobs."""
         sim, gcs, peer = self._sim, self._gcs, self._peer
         assert sim is not None and gcs is not None and peer is not None
+        if out.signing is not None:
+            for link, ep in ((Link.SIM, sim), (Link.GCS, gcs), (Link.PEER, peer)):
+                ep.set_signing(_setup(out.signing, link))
         for t in out.transmits:
             to = t.to
             if to is To.SIMULATOR:
@@ -235,6 +260,13 @@ class VesselProcess:
                 print(f"vessel {self.sysid}: {line}", file=sys.stderr, flush=True)
         for job in out.plan_jobs:
             self._plan_queue.put_nowait(job)
+
+
+def _setup(change: SigningChange | None, link: Link) -> SigningSetup | None:
+    """A link's signing from the core's change (None: unsigned)."""
+    if change is None or change.key is None:
+        return None
+    return SigningSetup(key=change.key, link_id=LINK_IDS[link], initial_timestamp=change.timestamp)
 
 
 async def run_vessel(options: VesselOptions) -> int:
