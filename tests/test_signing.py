@@ -321,3 +321,43 @@ def test_a_signed_vessel_refuses_a_forged_hil_state_and_an_unsigned_disarm(tmp_p
     assert result["unsigned_disarm_acked"] is False and result["armed"] is True and result["gcs_refused"] >= 1
     assert result["status"] == 0
     assert SigningStore(path=tmp_path / "state").load().key == KEY
+
+
+# ------------------------------------------------------------------------------------------------
+# the launcher: the passphrase reaches the children in the environment, never on a command line
+# ------------------------------------------------------------------------------------------------
+def test_the_launcher_hands_the_passphrase_in_the_environment_only(tmp_path):
+    from autopilot.ground.launcher import FleetProcesses, child_environment
+    from autopilot.ports import FleetPorts
+
+    path = write_chart_scenario(tmp_path)
+    processes = FleetProcesses(scenario_path=path, scenario=load_scenario(path), ports=FleetPorts(port_base=0),
+                               out_dir=tmp_path, signing_passphrase="sesame", mqtt_url="mqtt://127.0.0.1:1")
+    assert all("sesame" not in " ".join(argv) for _, argv in processes.commands())
+    assert "sesame" not in repr(processes)
+    assert child_environment("sesame")[PASSPHRASE_ENV] == "sesame"
+    assert PASSPHRASE_ENV not in child_environment(None)
+
+
+@pytest.mark.e2e
+def test_a_signed_fleet_flies_paper_formation(tmp_path, fleet_ports, missions_dir):
+    """``fleetpilot run`` with the passphrase in the environment: every link signed, nothing
+    refused, the mission completed; each vessel keeps the key and a timestamp."""
+    import json
+    import os
+
+    out = tmp_path / "run"
+    env = dict(os.environ, **{PASSPHRASE_ENV: "sesame"})
+    proc = subprocess.run([sys.executable, "-m", "autopilot", "run", str(missions_dir / "paper-formation.toml"),
+                           "--out", str(out), "--no-plots", "--port-base", str(fleet_ports.port_base),
+                           "--timeout-s", "400"], capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "COMPLETED" in proc.stdout
+    link = json.loads((out / "sim-summary.json").read_text(encoding="utf-8"))["link"]
+    assert link["signing_refused"] == 0 and link["invalid_datagrams"] == 0 and link["messages_in"] > 1000
+    for sysid in range(1, 6):
+        state = SigningStore(path=out / "state" / f"vessel-{sysid}").load()
+        assert state.key == KEY and state.timestamp > signing_timestamp(time.time() - 3600)
+        tlog = (out / f"vessel-{sysid}.tlog").read_bytes()
+        # the first record: 8 bytes of time, then a MAVLink 2 frame with the signed flag
+        assert tlog[8] == mavlink.PROTOCOL_MARKER_V2 and tlog[10] & mavlink.MAVLINK_IFLAG_SIGNED
