@@ -361,3 +361,54 @@ def test_a_signed_fleet_flies_paper_formation(tmp_path, fleet_ports, missions_di
         tlog = (out / f"vessel-{sysid}.tlog").read_bytes()
         # the first record: 8 bytes of time, then a MAVLink 2 frame with the signed flag
         assert tlog[8] == mavlink.PROTOCOL_MARKER_V2 and tlog[10] & mavlink.MAVLINK_IFLAG_SIGNED
+
+
+# ------------------------------------------------------------------------------------------------
+# the fast codec, signed: byte for byte and field for field pymavlink's
+# ------------------------------------------------------------------------------------------------
+def _signing_mav(key: bytes | None, *, src: int = 250, timestamp: int = T0, link_id: int = 3) -> mavlink.MAVLink:
+    from autopilot.mavlink.signing import SigningMAVLink, allow_unsigned
+
+    mav = SigningMAVLink(None, srcSystem=src, srcComponent=1)
+    if key is not None:
+        mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+        mav.signing.allow_unsigned_callback = allow_unsigned
+        mav.signing.timestamp, mav.signing.link_id = timestamp, link_id
+    return mav
+
+
+def test_frame_of_signs_as_pymavlink_does():
+    from autopilot.mavlink.codec import frame_of
+
+    args = (123456789, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 300000000, 1220000000, 0, 100, -200, 0, 0, 0, 0, 700, 0)
+    ours, theirs = _signing_mav(KEY), _signing_mav(KEY)
+    for seq in range(3):
+        ours.seq = theirs.seq = seq
+        assert frame_of(ours, mavlink.MAVLink_hil_state_quaternion_message, args) == \
+            mavlink.MAVLink_hil_state_quaternion_message(*args).pack(theirs)
+    assert ours.signing.timestamp == theirs.signing.timestamp == T0 + 3
+
+
+def test_decode_datagram_takes_signed_frames_only_with_a_key_and_as_pymavlink_does():
+    from autopilot.mavlink.codec import decode_datagram
+
+    tx = _signing_mav(KEY)
+    msgs = [mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),
+            mavlink.MAVLink_statustext_message(6, b"hello", 0, 0),
+            mavlink.MAVLink_obstacle_distance_message(1, 0, list(range(72)), 5, 20, 2000, 0.0, 0.0, 12)]
+    data = b"".join(m.pack(tx) for m in msgs)
+    fast = decode_datagram(data, _signing_mav(KEY, src=1))
+    slow = _signing_mav(KEY, src=1).parse_buffer(data)
+    assert [m.to_dict() for m in fast] == [m.to_dict() for m in slow]
+    assert [(m.get_signed(), m.get_link_id(), bytes(m.get_msgbuf()), m.get_header().incompat_flags)
+            for m in fast] == [(m.get_signed(), m.get_link_id(), bytes(m.get_msgbuf()), m.get_header().incompat_flags)
+                               for m in slow]
+    assert all(m.get_signed() and m.get_link_id() == 3 for m in fast)
+    assert decode_datagram(data) is None and decode_datagram(data, _signing_mav(None, src=1)) is None
+    unsigned = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
+    assert decode_datagram(data + msgs[0].pack(unsigned), _signing_mav(KEY, src=1)) is None  # to the slow path
+    wrong = _signing_mav(KEY, src=1)
+    wrong.signing.secret_key = OTHER_KEY
+    assert decode_datagram(data, wrong) == [] and wrong.signing.reject_count == 3
+    replay = _signing_mav(KEY, src=1)
+    assert len(decode_datagram(data, replay)) == 3 and decode_datagram(data, replay) == []

@@ -16,6 +16,7 @@ import socket
 import subprocess
 import sys
 import threading
+import textwrap
 import time
 from pathlib import Path
 
@@ -25,26 +26,13 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.mavlink.modes import Mode
 from autopilot.mavlink.signing import PASSPHRASE_ENV, allow_unsigned, key_of_passphrase
 from autopilot.ports import FleetPorts
+from test_fleet import LEADER_ONLY
 
 pytestmark = [pytest.mark.interop, pytest.mark.skipif(shutil.which("mavproxy.py") is None,
                                                       reason="MAVProxy is in the test extra")]
 
 PASSPHRASE = "correct-horse-battery-staple"  # one word: MAVProxy takes the first word
-SOLO = """
-name = "solo"
-[world]
-origin = { lat_deg = 30.0, lon_deg = 122.0 }
-[[vessels]]
-sysid = 1
-role = "leader"
-xy_m = [0.0, 0.0]
-speed_kn = 5.0
-course_deg = 0.0
-[mission]
-waypoints_xy_m = [[0.0, 400.0]]
-planner = "direct"
-time_limit_s = 400.0
-"""
+SOLO = LEADER_ONLY  # one leader, "solo"
 HOLD, GUIDED = int(Mode.HOLD), int(Mode.GUIDED)
 
 
@@ -54,7 +42,7 @@ class Fleet:
     def __init__(self, folder: Path, ports: FleetPorts, *, passphrase: str | None) -> None:
         self.folder, self.ports = folder, ports
         scenario = folder / "solo.toml"
-        scenario.write_text(SOLO, encoding="utf-8")
+        scenario.write_text(textwrap.dedent(SOLO), encoding="utf-8")
         argv = [sys.executable, "-m", "autopilot", "up", str(scenario), "--port-base", str(ports.port_base),
                 "--speedup", "2"]
         if passphrase is not None:
@@ -169,25 +157,24 @@ def vessel_state(ports: FleetPorts, passphrase: str | None, *, timeout_s: float 
 
 
 @pytest.fixture
-def signed_fleet(tmp_path, fleet_ports):
-    fleet = Fleet(tmp_path, fleet_ports, passphrase=PASSPHRASE)
+def start_fleet(tmp_path, fleet_ports):
+    """``start_fleet(passphrase)``: a ``fleetpilot up`` of one vessel, signed with it (None:
+    unsigned); stopped after the test."""
+    fleets: list[Fleet] = []
+
+    def start(passphrase: str | None) -> Fleet:
+        fleets.append(Fleet(tmp_path, fleet_ports, passphrase=passphrase))
+        return fleets[-1]
+
     try:
-        yield fleet
+        yield start
     finally:
-        fleet.stop()
+        for fleet in fleets:
+            fleet.stop()
 
 
-@pytest.fixture
-def unsigned_fleet(tmp_path, fleet_ports):
-    fleet = Fleet(tmp_path, fleet_ports, passphrase=None)
-    try:
-        yield fleet
-    finally:
-        fleet.stop()
-
-
-def test_mavproxy_with_the_key_changes_mode_arms_and_reads_parameters(signed_fleet, tmp_path):
-    ports = signed_fleet.ports
+def test_mavproxy_with_the_key_changes_mode_arms_and_reads_parameters(start_fleet, tmp_path):
+    ports = start_fleet(PASSPHRASE).ports
     mp = MavProxy(tmp_path, f"udpout:{ports.host}:{ports.vessel_gcs(1)}", startup=f"signing key {PASSPHRASE}")
     try:
         mp.wait_for("Setup signing key")
@@ -208,8 +195,8 @@ def test_mavproxy_with_the_key_changes_mode_arms_and_reads_parameters(signed_fle
 
 
 @pytest.mark.parametrize("startup", [None, "signing key not-the-passphrase"], ids=["no-key", "wrong-key"])
-def test_mavproxy_without_the_key_is_refused(signed_fleet, tmp_path, startup):
-    ports = signed_fleet.ports
+def test_mavproxy_without_the_key_is_refused(start_fleet, tmp_path, startup):
+    ports = start_fleet(PASSPHRASE).ports
     assert vessel_state(ports, PASSPHRASE) == (HOLD, False)
     # it listens where every vessel streams: it hears the signed telemetry (MAVProxy accepts
     # unsigned and unknown signatures by default) and answers the vessel's address
@@ -226,8 +213,9 @@ def test_mavproxy_without_the_key_is_refused(signed_fleet, tmp_path, startup):
     assert vessel_state(ports, PASSPHRASE) == (HOLD, False)
 
 
-def test_mavproxy_signing_setup_sets_the_key_then_unsigned_clients_are_refused(unsigned_fleet, tmp_path):
-    ports = unsigned_fleet.ports
+def test_mavproxy_signing_setup_sets_the_key_then_unsigned_clients_are_refused(start_fleet, tmp_path):
+    fleet = start_fleet(None)
+    ports = fleet.ports
     assert vessel_state(ports, None) == (HOLD, False)  # unsigned: anyone is heard
     mp = MavProxy(tmp_path, f"udpout:{ports.host}:{ports.vessel_gcs(1)}")
     try:
@@ -252,4 +240,4 @@ def test_mavproxy_signing_setup_sets_the_key_then_unsigned_clients_are_refused(u
     finally:
         unsigned.close()
     assert vessel_state(ports, PASSPHRASE) == (GUIDED, False)
-    assert key_of_passphrase(PASSPHRASE).hex() in unsigned_fleet.state_file().read_text(encoding="utf-8")
+    assert key_of_passphrase(PASSPHRASE).hex() in fleet.state_file().read_text(encoding="utf-8")

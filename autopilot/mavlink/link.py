@@ -7,10 +7,10 @@ A datagram that is not valid MAVLink is counted and dropped, never raised. UDP k
 boundaries, so the parser is reset after every datagram: a truncated frame cannot poison the
 next one.
 
-Decoding: a datagram of whole, unsigned frames of known messages is decoded at once
-(:func:`autopilot.mavlink.codec.decode_datagram`); anything else (a signed frame, an unknown
-message id, a bad length or CRC, bytes that are not MAVLink) goes to ``parse_buffer`` with
-robust parsing.
+Decoding: a datagram of whole frames of known messages, unsigned (or, for an endpoint with a
+key, signed) is decoded at once (:func:`autopilot.mavlink.codec.decode_datagram`); anything
+else (an unknown message id, a bad length or CRC, bytes that are not MAVLink, an unsigned
+frame at an endpoint with a key) goes to ``parse_buffer`` with robust parsing.
 
 Receiving: each wake of the event loop reads every datagram queued on the socket (up to
 :data:`MAX_DATAGRAMS_PER_WAKE`), in order, so a burst costs one loop iteration rather than one
@@ -30,7 +30,8 @@ Signing (:mod:`autopilot.mavlink.signing`): an endpoint given a
 :meth:`MavEndpoint.set_signing`) signs every frame it sends with its key, link id and a
 timestamp kept at or above the wall clock's, and accepts only messages signed with the key
 (RADIO_STATUS and RADIO excepted) whose timestamps move forward per stream; every datagram then
-goes to pymavlink's parser, which enforces this (the fast path decodes unsigned frames only).
+is checked as pymavlink checks it (the fast path takes a datagram of signed frames only and
+checks each with pymavlink's ``check_signature``; anything unsigned goes to pymavlink's parser).
 What the policy refuses is counted in :attr:`LinkStats.signing_refused`, not as invalid.
 An optional :class:`autopilot.mavlink.tlog.TlogWriter` records every message in and out.
 """
@@ -264,24 +265,26 @@ class MavEndpoint(asyncio.DatagramProtocol):
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
         signing = self.mav.signing
-        # with a key, never the fast path: pymavlink's parser checks every signature
-        msgs = decode_datagram(data) if signing.secret_key is None else None
-        refused = 0
-        if msgs is None:
-            rejected_before = signing.reject_count
+        rejected_before = signing.reject_count
+        # with a key, the fast path takes only signed frames (and checks them as pymavlink
+        # does); an unsigned frame always goes to pymavlink's parser, which applies the policy
+        msgs = decode_datagram(data, self.mav)
+        slow = msgs is None
+        if slow:
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises a few non-MAVError types on hostile input
                 msgs = None
             finally:
                 self._reset_parser()
-                refused = signing.reject_count - rejected_before
-                self.stats.signing_refused += refused
+        refused = signing.reject_count - rejected_before
+        self.stats.signing_refused += refused
         if msgs is None:
             self.stats.invalid_datagrams += 1
             return
         good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-        if len(good) + refused != len(msgs) or not msgs:
+        # refused frames are BAD_DATA in the slow path's list, left out of the fast path's
+        if len(good) + (refused if slow else 0) != len(msgs) or not (msgs or refused):
             self.stats.invalid_datagrams += 1
         if not good:
             return
@@ -307,15 +310,18 @@ class MavEndpoint(asyncio.DatagramProtocol):
         uses ``mav.seq`` but, unlike its ``MAVLink.send``, does not advance it); signed if the
         endpoint signs, its timestamp first raised to the wall clock's every
         WALL_CLOCK_REFRESH_S (a receiver takes a new stream only within 60 s of its own)."""
+        self._refresh_signing_clock()
+        frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return frame
+
+    def _refresh_signing_clock(self) -> None:
         signing = self.mav.signing
         if signing.sign_outgoing:
             now = time.monotonic()
             if now >= self._next_clock_refresh_s:
                 self._next_clock_refresh_s = now + WALL_CLOCK_REFRESH_S
                 signing.timestamp = max(signing.timestamp, signing_timestamp(time.time()))
-        frame = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return frame
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
         """Encode ``msg`` (an ``mavlink.MAVLink_*_message``) and send it to ``addr``, else the
@@ -340,11 +346,8 @@ class MavEndpoint(asyncio.DatagramProtocol):
     def send_args_together(self, items: list[tuple[type, tuple | list]], addr: Address | None = None) -> None:
         """As :meth:`send_together`, for messages given as (message class, constructor
         arguments): framed by :func:`frame_of` without building the message objects (the
-        simulator's two HIL messages per vessel per step). Unsigned only: an endpoint that signs
-        builds the messages and packs them as :meth:`send_together` does."""
-        if self.mav.signing.sign_outgoing:
-            self.send_together([msgtype(*args) for msgtype, args in items], addr)
-            return
+        simulator's two HIL messages per vessel per step), signed as :meth:`send` signs."""
+        self._refresh_signing_clock()
         frames = []
         for msgtype, args in items:
             frames.append(frame_of(self.mav, msgtype, args))
