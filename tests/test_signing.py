@@ -412,3 +412,45 @@ def test_decode_datagram_takes_signed_frames_only_with_a_key_and_as_pymavlink_do
     assert decode_datagram(data, wrong) == [] and wrong.signing.reject_count == 3
     replay = _signing_mav(KEY, src=1)
     assert len(decode_datagram(data, replay)) == 3 and decode_datagram(data, replay) == []
+
+
+# ------------------------------------------------------------------------------------------------
+# the simulator, signed: a forged heartbeat cannot take a vessel's controls
+# ------------------------------------------------------------------------------------------------
+def test_a_signed_simulator_ignores_an_unsigned_heartbeat_claiming_a_vessel(fleet_ports, tmp_path, write_scenario):
+    from sim.lockstep import LockstepParams, LockstepSimulator
+    from sim.standin import FixedControls, StandinAutopilot
+    from sim.world import World
+    from test_lockstep import THREE_VESSELS
+
+    world = World(load_scenario(write_scenario(THREE_VESSELS)))
+    params = LockstepParams(port_base=fleet_ports.port_base, duration_s=2.0, start_timeout_s=10.0, speedup=1.0,
+                            signing_key=KEY)
+    sim = LockstepSimulator(world, params=params, out_dir=tmp_path / "out", log=(tmp_path / "log").open("w"))
+    sim_addr = (fleet_ports.host, fleet_ports.sim_hil)
+
+    async def run():
+        task = asyncio.create_task(sim.run(asyncio.Event()))
+        standins = []
+        for sysid in (1, 2, 3):
+            standin = await StandinAutopilot(sysid=sysid, sim_addr=sim_addr, law=FixedControls()).open()
+            standin.endpoint.set_signing(SigningSetup(key=KEY, link_id=1, initial_timestamp=signing_timestamp(time.time())))
+            standins.append(standin)
+        forger = await MavEndpoint.open(sysid=2, remote_addr=sim_addr)
+        try:
+            async with asyncio.timeout(60):
+                while not task.done():
+                    forger.send(forger.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT,
+                                                            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 4, 0))
+                    await asyncio.sleep(0.05)
+                return await task, standins[1].endpoint.local_addr
+        finally:
+            forger.close()
+            for s in standins:
+                await s.close()
+
+    summary, vessel_two = asyncio.run(run())
+    sim._log_file.close()
+    assert summary["stopped_by"] == "duration" and summary["steps"] == 20
+    assert sim.links[2].addr == vessel_two and not sim.links[2].dead
+    assert summary["link"]["signing_refused"] > 10
