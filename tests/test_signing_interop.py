@@ -241,3 +241,26 @@ def test_mavproxy_signing_setup_sets_the_key_then_unsigned_clients_are_refused(s
         unsigned.close()
     assert vessel_state(ports, PASSPHRASE) == (GUIDED, False)
     assert key_of_passphrase(PASSPHRASE).hex() in fleet.state_file().read_text(encoding="utf-8")
+
+
+def test_fleetpilot_gcs_signs_with_the_key_and_without_it_is_refused_in_one_line(start_fleet, tmp_path):
+    """The probe "commands from anyone": DISARM and HOLD without the key get no answer."""
+    ports = start_fleet(PASSPHRASE).ports
+    connect = ["--connect", f"udpin:{ports.host}:{ports.gcs_output}"]
+
+    def gcs(action: str, passphrase: str | None) -> subprocess.CompletedProcess:
+        env = {k: v for k, v in os.environ.items() if k != PASSPHRASE_ENV}
+        if passphrase is not None:
+            env[PASSPHRASE_ENV] = passphrase
+        return subprocess.run([sys.executable, "-m", "autopilot", "gcs", action, *connect], capture_output=True,
+                              text=True, timeout=60, cwd=tmp_path, env=env)
+
+    for action in ("arm", "hold"):
+        refused = gcs(action, None)
+        assert refused.returncode == 1 and refused.stderr.count("\n") == 1, refused.stderr
+        assert "no COMMAND_ACK" in refused.stderr
+    assert gcs("arm", PASSPHRASE).returncode == 0
+    for action in ("disarm", "hold"):
+        refused = gcs(action, "not-the-passphrase")
+        assert refused.returncode == 1 and refused.stderr.count("\n") == 1, refused.stderr
+    assert vessel_state(ports, PASSPHRASE) == (HOLD, True)

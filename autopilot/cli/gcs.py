@@ -179,9 +179,7 @@ async def _action(gcs, args: argparse.Namespace, *, mission, scenario, view: "Fl
         await ground.arm_all(gcs, targets)
         print(f"armed: {', '.join(map(str, targets))}")
     elif args.action == "disarm":
-        async with asyncio.TaskGroup() as tg:
-            for s in targets:
-                tg.create_task(gcs.arm(s, arm=False))
+        await ground.arm_all(gcs, targets, arm=False)
         print(f"disarmed: {', '.join(map(str, targets))}")
     elif args.action == "hold":
         await ground.hold_all(gcs, targets)

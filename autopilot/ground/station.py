@@ -337,17 +337,31 @@ class GroundStation(MissionTransfers):
 # ------------------------------------------------------------------------------------------------
 # The fleet's mission, as both ``fleetpilot gcs`` and the launcher fly it
 # ------------------------------------------------------------------------------------------------
-async def arm_all(gcs: GroundStation, sysids: Sequence[int]) -> None:
-    """Arm every vessel (concurrently); the first failure is raised."""
-    async with asyncio.TaskGroup() as tg:
+@contextlib.asynccontextmanager
+async def _first_failure():
+    """A task group whose first GcsError is raised as itself (not in an ExceptionGroup), so
+    callers catch it as they catch one vessel's refusal."""
+    try:
+        async with asyncio.TaskGroup() as tg:
+            yield tg
+    except ExceptionGroup as group:
+        first = group.exceptions[0]
+        if isinstance(first, GcsError):
+            raise first from None
+        raise
+
+
+async def arm_all(gcs: GroundStation, sysids: Sequence[int], *, arm: bool = True) -> None:
+    """Arm (or disarm) every vessel (concurrently); the first failure is raised."""
+    async with _first_failure() as tg:
         for s in sysids:
-            tg.create_task(gcs.arm(s), name=f"arm-{s}")
+            tg.create_task(gcs.arm(s, arm=arm), name=f"{'arm' if arm else 'disarm'}-{s}")
 
 
 async def start_fleet(gcs: GroundStation, *, leader: int, followers: Sequence[int]) -> None:
     """Start the formation: the leader DO_SET_MODE AUTO then MISSION_START (as MAVSDK's
-    ``start_mission`` does), every follower DO_SET_MODE FOLLOW."""
-    async with asyncio.TaskGroup() as tg:
+    ``start_mission`` does), every follower DO_SET_MODE FOLLOW; the first failure is raised."""
+    async with _first_failure() as tg:
         for s in followers:
             tg.create_task(gcs.set_mode(s, Mode.FOLLOW), name=f"follow-{s}")
         await gcs.set_mode(leader, Mode.AUTO)
@@ -355,7 +369,7 @@ async def start_fleet(gcs: GroundStation, *, leader: int, followers: Sequence[in
 
 
 async def hold_all(gcs: GroundStation, sysids: Sequence[int]) -> None:
-    async with asyncio.TaskGroup() as tg:
+    async with _first_failure() as tg:
         for s in sysids:
             tg.create_task(gcs.set_mode(s, Mode.HOLD), name=f"hold-{s}")
 
