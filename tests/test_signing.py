@@ -454,3 +454,33 @@ def test_a_signed_simulator_ignores_an_unsigned_heartbeat_claiming_a_vessel(flee
     assert summary["stopped_by"] == "duration" and summary["steps"] == 20
     assert sim.links[2].addr == vessel_two and not sim.links[2].dead
     assert summary["link"]["signing_refused"] > 10
+
+
+# ------------------------------------------------------------------------------------------------
+# the launcher's ground station, signed: forged telemetry is not news
+# ------------------------------------------------------------------------------------------------
+def test_a_signed_ground_station_ignores_forged_unsigned_telemetry():
+    from autopilot.ground.station import GroundStation
+
+    async def run():
+        gcs = await GroundStation.open(signing_key=KEY)
+        forger = await MavEndpoint.open(sysid=1, remote_addr=gcs.link.local_addr)
+        genuine = await MavEndpoint.open(sysid=2, remote_addr=gcs.link.local_addr,
+                                         signing=SigningSetup(key=KEY, initial_timestamp=signing_timestamp(time.time())))
+        try:
+            for ep in (forger, genuine):
+                ep.send(ep.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 0))
+            forger.send(mavlink.MAVLink_mission_item_reached_message(3))
+            async with asyncio.timeout(5):
+                while 2 not in gcs.vessels:
+                    await asyncio.sleep(0.01)
+            await asyncio.sleep(0.1)
+            return sorted(gcs.vessels), gcs.link.stats.signing_refused
+        finally:
+            for ep in (forger, genuine):
+                ep.close()
+            await gcs.close()
+
+    heard, refused = asyncio.run(run())
+    assert heard == [2] and refused == 2
