@@ -48,8 +48,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.codec import decode_datagram, frame_of
-from autopilot.mavlink.signing import (WALL_CLOCK_REFRESH_S, SigningMAVLink, SigningSetup, apply_signing,
-                                       signing_timestamp)
+from autopilot.mavlink.signing import SigningMAVLink, SigningSetup, apply_signing, signing_timestamp
 from autopilot.mavlink.tlog import TlogWriter
 
 Address = tuple[str, int]
@@ -129,7 +128,6 @@ class MavEndpoint(asyncio.DatagramProtocol):
         self._closed = asyncio.get_running_loop().create_future()
         self.mav = SigningMAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
-        self._next_clock_refresh_s = 0.0
         self.set_signing(signing)
 
     # -- life cycle ---------------------------------------------------------------------------
@@ -191,7 +189,6 @@ class MavEndpoint(asyncio.DatagramProtocol):
     def set_signing(self, setup: SigningSetup | None) -> None:
         """Sign (and require signatures) with ``setup`` from now on; None: unsigned again."""
         apply_signing(self.mav, setup)
-        self._next_clock_refresh_s = 0.0
 
     @property
     def signing_timestamp(self) -> int:
@@ -308,20 +305,20 @@ class MavEndpoint(asyncio.DatagramProtocol):
     def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
         """The frame of ``msg`` with this endpoint's next sequence number (pymavlink's ``pack``
         uses ``mav.seq`` but, unlike its ``MAVLink.send``, does not advance it); signed if the
-        endpoint signs, its timestamp first raised to the wall clock's every
-        WALL_CLOCK_REFRESH_S (a receiver takes a new stream only within 60 s of its own)."""
+        endpoint signs, its timestamp first raised to the wall clock's."""
         self._refresh_signing_clock()
         frame = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return frame
 
     def _refresh_signing_clock(self) -> None:
+        """A signed frame's timestamp is never behind the wall clock (MAVProxy raises it every
+        10 s only): a receiver takes a new stream only within 60 s of its own timestamp, and a
+        vessel just restarted is up to 60 s ahead (its stored timestamp + 60 s), so a sender
+        lagging the clock would be refused by it."""
         signing = self.mav.signing
         if signing.sign_outgoing:
-            now = time.monotonic()
-            if now >= self._next_clock_refresh_s:
-                self._next_clock_refresh_s = now + WALL_CLOCK_REFRESH_S
-                signing.timestamp = max(signing.timestamp, signing_timestamp(time.time()))
+            signing.timestamp = max(signing.timestamp, signing_timestamp(time.time()))
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
         """Encode ``msg`` (an ``mavlink.MAVLink_*_message``) and send it to ``addr``, else the

@@ -47,9 +47,6 @@ SAVE_PERIOD_S = 30.0
 #: At start a vessel's signing timestamp is the stored one plus this, s (ArduPilot: 60 s):
 #: more than the longest a timestamp can have run on unsaved.
 RESTORE_MARGIN_S = 60.0
-#: A signing endpoint raises its timestamp to the wall clock at least this often, wall s (as
-#: MAVProxy does every 10 s): a receiver accepts a new stream only within 60 s of its own.
-WALL_CLOCK_REFRESH_S = 10.0
 #: The environment variable that carries the fleet's passphrase (the option's file wins).
 PASSPHRASE_ENV = "FLEETPILOT_SIGNING_PASSPHRASE"
 #: Messages accepted unsigned on a signed link: a telemetry radio's own (MAVProxy's list).
@@ -108,8 +105,8 @@ def passphrase_from(file: Path | None, environ: Mapping[str, str] = os.environ) 
 @dataclass(frozen=True, kw_only=True)
 class SigningSetup:
     """What an endpoint signs with: ``key`` (32 bytes), its ``link_id`` (0-255, one per link of
-    a process) and the ``initial_timestamp`` (10 us units since 2015; the endpoint's timestamp
-    never goes below the wall clock's, :data:`WALL_CLOCK_REFRESH_S`)."""
+    a process) and the ``initial_timestamp`` (10 us units since 2015; an endpoint signs every
+    frame with at least the wall clock's timestamp)."""
 
     key: bytes
     link_id: int = 0
