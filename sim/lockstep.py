@@ -92,7 +92,7 @@ class LockstepParams:
     progress_interval_s: float = 5.0
     #: the fleet's MAVLink signing key (32 bytes; None: unsigned): the HIL link signs with it
     #: and takes only what is signed with it (autopilot.mavlink.signing)
-    signing_key: bytes | None = None
+    signing_key: bytes | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         def check(name: str, ok: bool, what: str) -> None:

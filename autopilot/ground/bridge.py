@@ -54,7 +54,7 @@ import sys
 import time
 import urllib.parse
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -150,7 +150,7 @@ class BridgeSetup:
     connect_url: str | None = None
     sim_events_path: Path | None = None
     #: the fleet's MAVLink signing key (None: unsigned)
-    signing_key: bytes | None = None
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 def parse_mqtt_url(url: str) -> tuple[str, int]:

@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import hashlib
 import os
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -102,15 +102,18 @@ def passphrase_from(file: Path | None, environ: Mapping[str, str] = os.environ) 
     return environ.get(PASSPHRASE_ENV) or None
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, repr=False)
 class SigningSetup:
     """What an endpoint signs with: ``key`` (32 bytes), its ``link_id`` (0-255, one per link of
-    a process) and the ``initial_timestamp`` (10 us units since 2015; an endpoint signs every
-    frame with at least the wall clock's timestamp)."""
+    a process), the ``initial_timestamp`` (10 us units since 2015; an endpoint signs every
+    frame with at least the wall clock's timestamp) and pymavlink's
+    ``allow_unsigned_callback(mav, msgid)``: which messages are taken unsigned or wrongly
+    signed (default :func:`allow_unsigned`: RADIO_STATUS and RADIO only)."""
 
     key: bytes
     link_id: int = 0
     initial_timestamp: int = 0
+    allow_unsigned_callback: Callable[[mavlink.MAVLink, int], bool] = field(default=allow_unsigned, repr=False)
 
     def __post_init__(self) -> None:
         if len(self.key) != KEY_BYTES:
@@ -136,7 +139,7 @@ def apply_signing(mav: mavlink.MAVLink, setup: SigningSetup | None) -> None:
         signing.stream_timestamps = {}
     signing.secret_key = setup.key
     signing.sign_outgoing = True
-    signing.allow_unsigned_callback = allow_unsigned
+    signing.allow_unsigned_callback = setup.allow_unsigned_callback
     signing.link_id = setup.link_id
     signing.timestamp = max(signing.timestamp, setup.initial_timestamp)
 
@@ -161,7 +164,7 @@ class SigningState:
     """What a vessel persists: its ``key`` (None: no signing) and the last ``timestamp`` it
     signed or accepted (10 us units since 2015)."""
 
-    key: bytes | None
+    key: bytes | None = field(repr=False)
     timestamp: int = 0
 
     def __post_init__(self) -> None:

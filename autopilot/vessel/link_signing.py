@@ -20,7 +20,7 @@ What the adapter must do is in :attr:`autopilot.vessel.output.CoreOutput.signing
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -47,7 +47,7 @@ class SigningStoreLike(Protocol):
 class SigningChange:
     """Put ``key`` on every link (None: stop signing), its timestamp at least ``timestamp``."""
 
-    key: bytes | None
+    key: bytes | None = field(repr=False)
     timestamp: int
 
 
@@ -58,7 +58,7 @@ class VesselSigning:
     of ``time.time()``; 0 when the clock is not to be trusted)."""
 
     store: SigningStoreLike
-    start_key: bytes | None = None
+    start_key: bytes | None = field(default=None, repr=False)
     wall_timestamp: int = 0
 
 

@@ -32,7 +32,7 @@ import signal
 import sys
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -69,7 +69,7 @@ class VesselOptions:
     state_dir: Path
     tlog_path: Path | None = None
     #: the fleet's signing key (SHA-256 of its passphrase); None: the stored one, if any
-    signing_key: bytes | None = None
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 def default_state_dir(scenario: Scenario, *, sysid: int, port_base: int) -> Path:
