@@ -92,12 +92,14 @@ from autopilot.ground.station import GcsParams, GroundStation, mission_complete
 from autopilot.ground.vessel_telemetry import VESSEL_COMPID, StatusEvent
 from autopilot.mavlink.hil import decode_actuators, hil_state_args, obstacle_distance_args, time_usec_of
 from autopilot.mavlink.codec import decode_datagram, frame_of
+from autopilot.mavlink.signing import SigningMAVLink, apply_signing, wall_clock_setup
 from autopilot.mavlink.link import Address
 from autopilot.mavlink.mission_client import UPLOAD_REPLIES, MissionUpload
 from autopilot.mavlink.modes import Mode, mode_name
 from autopilot.ports import FleetPorts
 from autopilot.scenario import Scenario
 from autopilot.vessel.core import CoreOutput, Link, PeerId, PlanJob, To, VesselCore
+from autopilot.vessel.link_signing import LINK_IDS
 from autopilot.vessel.params import params_for_vessel
 from sim.lockstep import SIM_COMPID, SIM_SYSID
 from sim.world import EventLog, TrajectoryWriter, World
@@ -142,10 +144,13 @@ class MemoryStore:
 # The wire
 # ------------------------------------------------------------------------------------------------
 class _Sender:
-    """One endpoint's encoder: its own sysid, compid and sequence number (MAVLink 2)."""
+    """One endpoint's encoder (its own sysid, compid and sequence number, MAVLink 2) and, for
+    what reaches that endpoint, its decoder's signing state: with ``signing_key`` it signs with
+    its ``link_id`` and takes only what is signed with the key, as a MavEndpoint does."""
 
-    def __init__(self, sysid: int, compid: int) -> None:
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    def __init__(self, sysid: int, compid: int, *, signing_key: bytes | None = None, link_id: int = 0) -> None:
+        self.mav = SigningMAVLink(None, srcSystem=sysid, srcComponent=compid)
+        apply_signing(self.mav, wall_clock_setup(signing_key, link_id=link_id))
 
     def frame(self, msg: mavlink.MAVLink_message) -> bytes:
         """``msg``'s frame with the next sequence number (as MavEndpoint's send does)."""
@@ -162,8 +167,9 @@ class _Sender:
         return b"".join(frames)
 
 
-def _decode(data: bytes, where: str) -> list[mavlink.MAVLink_message]:
-    msgs = decode_datagram(data)
+def _decode(data: bytes, where: str, at: _Sender) -> list[mavlink.MAVLink_message]:
+    """The messages of ``data`` as the endpoint ``at`` decodes them (its key, its streams)."""
+    msgs = decode_datagram(data, at.mav)
     if not msgs:
         raise InProcessError(f"{where}: a datagram that does not decode as MAVLink ({len(data)} bytes)")
     return msgs
@@ -279,11 +285,11 @@ class GroundSide:
     each of the start's steps is answered, or refused, when it returns)."""
 
     def __init__(self, scenario: Scenario, *, params: GcsParams, send: Callable[[int, bytes], None],
-                 settle: Callable[[], None]) -> None:
+                 settle: Callable[[], None], signing_key: bytes | None = None) -> None:
         self.scenario, self.params = scenario, params
         self.leader = scenario.leader.sysid
         self._send, self._settle = send, settle
-        self._sender = _Sender(params.sysid, params.compid)
+        self._sender = _Sender(params.sysid, params.compid, signing_key=signing_key)
         self.station = GroundStation(params=params, vessel_addrs={v.sysid: (PORTS.host, PORTS.vessel_gcs(v.sysid))
                                                                   for v in scenario.vessels},
                                      tlog_dir=None, on_event=self._on_event)
@@ -314,7 +320,7 @@ class GroundSide:
                 self._to(self.leader, *self._upload.handle_timer(now))
 
     def receive(self, frame: bytes, source: Address) -> None:
-        for msg in _decode(frame, f"{source} to the ground station"):
+        for msg in _decode(frame, f"{source} to the ground station", self._sender):
             self.station._handle(msg, source)  # its endpoint's message callback: the receive path
             sub = self._subscription
             if sub is not None and msg.get_srcSystem() == sub[0] and msg.get_type() in sub[1]:
@@ -397,7 +403,8 @@ class InProcessFleet:
     lockstep (see the module's docstring). Use :meth:`run` once."""
 
     def __init__(self, scenario: Scenario, *, params: Mapping[str, float] | None = None,
-                 record_interval_s: float = 1.0, gcs_params: GcsParams = GcsParams()) -> None:
+                 record_interval_s: float = 1.0, gcs_params: GcsParams = GcsParams(),
+                 signing_key: bytes | None = None) -> None:
         params_for_vessel(scenario, overrides=params)  # a bad name or value: ParamError now, not a warning later
         self.scenario = scenario
         self.world = World(scenario)
@@ -405,9 +412,11 @@ class InProcessFleet:
         self.leader = scenario.leader.sysid
         self.cores = {s: VesselCore(scenario=scenario, sysid=s, store=MemoryStore(params=dict(params or {})),
                                     ground_stations=(GCS_ADDR,)) for s in self.sysids}
-        #: each vessel's three endpoints' encoders, and the simulator's
-        self._senders = {(s, link): _Sender(s, mavlink.MAV_COMP_ID_AUTOPILOT1) for s in self.sysids for link in Link}
-        self._sim = _Sender(SIM_SYSID, SIM_COMPID)
+        #: each vessel's three endpoints' encoders (signed: each link its own id, as the
+        #: process's), and the simulator's
+        self._senders = {(s, link): _Sender(s, mavlink.MAV_COMP_ID_AUTOPILOT1, signing_key=signing_key,
+                                            link_id=LINK_IDS[link]) for s in self.sysids for link in Link}
+        self._sim = _Sender(SIM_SYSID, SIM_COMPID, signing_key=signing_key)
         self._peer_addrs = {s: (PORTS.host, PORTS.vessel_peer(s)) for s in self.sysids}
         self._peer_sysid_at = {a: s for s, a in self._peer_addrs.items()}
         self._gcs_addrs = {s: (PORTS.host, PORTS.vessel_gcs(s)) for s in self.sysids}
@@ -421,7 +430,7 @@ class InProcessFleet:
         self.modes = {s: "UNKNOWN" for s in self.sysids}
         self.routes: list[tuple[float, tuple[tuple[float, float], ...]]] = []
         self.log_lines: list[str] = []
-        self.ground = GroundSide(scenario, params=gcs_params, settle=self._deliver_all,
+        self.ground = GroundSide(scenario, params=gcs_params, settle=self._deliver_all, signing_key=signing_key,
                                  send=lambda sysid, frame: self._queue.append(
                                      _Delivery(Link.GCS, sysid, None, frame, GCS_ADDR)))
         self._record_every_steps = max(1, round(record_interval_s / self.world.step_s))
@@ -526,7 +535,7 @@ class InProcessFleet:
                     yaw_rate_radps=nav.yaw_rate_radps, water_speed_mps=nav.water_speed_mps, geo=geo)),
             ])
             core = self.cores[sysid]
-            for msg in _decode(data, f"simulator to vessel {sysid}"):
+            for msg in _decode(data, f"simulator to vessel {sysid}", self._senders[(sysid, Link.SIM)]):
                 out = core.receive(Link.SIM, msg, SIM_ADDR, self._now)
                 if msg.get_type() == "HIL_STATE_QUATERNION":
                     self._take_answer(sysid, out)
@@ -540,7 +549,8 @@ class InProcessFleet:
                 or first.message.get_type() != "HIL_ACTUATOR_CONTROLS"):
             raise InProcessError(f"vessel {sysid} did not answer the state of t={self.world.time_s:.1f} s with "
                                  "HIL_ACTUATOR_CONTROLS first (the lockstep)")
-        [msg] = _decode(self._senders[(sysid, Link.SIM)].frame(first.message), f"vessel {sysid} to the simulator")
+        [msg] = _decode(self._senders[(sysid, Link.SIM)].frame(first.message), f"vessel {sysid} to the simulator",
+                        self._sim)
         if msg.time_usec != self._awaited_usec:
             raise InProcessError(f"vessel {sysid} answered the state of time_usec {self._awaited_usec} with "
                                  f"controls of time_usec {msg.time_usec}")
@@ -552,7 +562,7 @@ class InProcessFleet:
         """What a vessel sends the simulator besides its answers: HEARTBEATs (its mode, for the
         trajectory), and controls outside the lockstep (a failsafe's neutral ones, stamped with
         an earlier step's time), which the simulator counts and drops as its lockstep does."""
-        for msg in _decode(data, f"vessel {sysid} to the simulator"):
+        for msg in _decode(data, f"vessel {sysid} to the simulator", self._sim):
             mtype = msg.get_type()
             if mtype == "HEARTBEAT":
                 if msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
@@ -633,7 +643,8 @@ class InProcessFleet:
             d = queue.popleft()
             if d.to_sysid is not None:
                 core = self.cores[d.to_sysid]
-                for msg in _decode(d.data, f"{d.link.value} link to vessel {d.to_sysid}"):
+                for msg in _decode(d.data, f"{d.link.value} link to vessel {d.to_sysid}",
+                                   self._senders[(d.to_sysid, d.link)]):
                     self._route(d.to_sysid, core.receive(d.link, msg, d.source, self._now))
             elif d.link is Link.SIM:
                 self._at_simulator(d.from_sysid, d.data)
@@ -650,10 +661,12 @@ class InProcessFleet:
 
 
 def fly(scenario: Scenario, *, duration_s: float | None = None, params: Mapping[str, float] | None = None,
-        record_interval_s: float = 1.0, out_dir: Path | None = None, plots: bool = False) -> FleetRun:
+        record_interval_s: float = 1.0, out_dir: Path | None = None, plots: bool = False,
+        signing_key: bytes | None = None) -> FleetRun:
     """Fly the scenario's mission in one process as ``fleetpilot run`` flies it (see the
     module's docstring) until the leader completes it or ``duration_s`` (default: the scenario's
     time limit) of simulation time passes. ``params``: parameter values every vessel starts with
-    (as stored PARAM_SETs); ``out_dir``: write the run's outputs there (``plots``: the pictures too)."""
-    fleet = InProcessFleet(scenario, params=params, record_interval_s=record_interval_s)
+    (as stored PARAM_SETs); ``out_dir``: write the run's outputs there (``plots``: the pictures too);
+    ``signing_key``: every link signed with it and every frame checked, as a signed fleet's."""
+    fleet = InProcessFleet(scenario, params=params, record_interval_s=record_interval_s, signing_key=signing_key)
     return fleet.run(duration_s=duration_s, out_dir=out_dir, plots=plots)

@@ -484,3 +484,20 @@ def test_a_signed_ground_station_ignores_forged_unsigned_telemetry():
 
     heard, refused = asyncio.run(run())
     assert heard == [2] and refused == 2
+
+
+# ------------------------------------------------------------------------------------------------
+# a signed fleet in one process: every frame signed and checked, the same flight
+# ------------------------------------------------------------------------------------------------
+def test_a_signed_fleet_in_process_flies_as_the_unsigned_one(missions_dir):
+    from sim.inprocess import InProcessFleet, fly
+
+    scenario = load_scenario(missions_dir / "paper-formation.toml")
+    fleet = InProcessFleet(scenario, signing_key=KEY)
+    signed = fleet.run(duration_s=120.0)
+    unsigned = fly(scenario, duration_s=120.0)
+    at_simulator = fleet._sim.mav.signing  # what the simulator's endpoint checked
+    assert at_simulator.goodsig_count > 1000 and at_simulator.reject_count == 0
+    assert [e["text"] for e in signed.events] == [e["text"] for e in unsigned.events]
+    for sysid in (1, 5):
+        assert list(signed.tracks[sysid].xy_m[-1]) == pytest.approx(list(unsigned.tracks[sysid].xy_m[-1]), abs=1e-6)

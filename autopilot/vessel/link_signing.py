@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.signing import (SAVE_PERIOD_S, TIMESTAMP_MAX, TIMESTAMP_UNITS_PER_S, SigningState,
                                        is_disable_request)
-from autopilot.vessel.output import CoreOutput
+from autopilot.vessel.output import CoreOutput, Link
 from autopilot.vessel.persist import StateFileError
 from autopilot.vessel.signing_store import MemorySigningStore
 
@@ -36,6 +36,8 @@ if TYPE_CHECKING:
 
 #: The message this service takes on the ground-station link.
 SIGNING_MESSAGES = frozenset({"SETUP_SIGNING"})
+#: Each link's signing link id (a receiver keeps one timestamp per link id, sysid and compid).
+LINK_IDS = {Link.GCS: 0, Link.SIM: 1, Link.PEER: 2}
 
 
 class SigningStoreLike(Protocol):

@@ -43,7 +43,7 @@ from autopilot.mavlink.signing import SigningSetup, signing_timestamp
 from autopilot.ports import FleetPorts
 from autopilot.scenario import Scenario
 from autopilot.vessel.core import CoreOutput, Link, PeerId, PlanJob, To, VesselCore, plan_route
-from autopilot.vessel.link_signing import SigningChange, VesselSigning
+from autopilot.vessel.link_signing import LINK_IDS, SigningChange, VesselSigning
 from autopilot.vessel.persist import StateDir
 from autopilot.vessel.signing_store import SigningStore
 
@@ -57,8 +57,6 @@ TIMER_MAX_SLEEP_S = 0.1
 TLOG_FLUSH_S = 1.0
 EXIT_OK = 0
 EXIT_BUG = 1
-#: Each link's signing link id (a receiver keeps one timestamp per link id, sysid and compid).
-LINK_IDS = {Link.GCS: 0, Link.SIM: 1, Link.PEER: 2}
 
 
 @dataclass(frozen=True, kw_only=True)
