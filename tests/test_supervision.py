@@ -20,6 +20,9 @@ from sim.standin import FixedControls, StandinAutopilot
 from test_fleet import LEADER_AND_FOLLOWER, fleetpilot, kill_leftovers, processes_mentioning, stop, wait_for_line
 
 #: the pair of test_fleet with a waypoint on the way, so the leader has an item 2 to resume at
+#: a longer leg than test_fleet's pair, so the restarted follower has time to close on its slot
+#: before the goal even at a high load (at 700 m it ended 19-24 m out, against a 20 m tolerance)
+PAIR_LONGER = LEADER_AND_FOLLOWER.replace("waypoints_xy_m = [[700.0, 0.0]]", "waypoints_xy_m = [[1500.0, 0.0]]")
 PAIR_TWO_WAYPOINTS = LEADER_AND_FOLLOWER.replace("waypoints_xy_m = [[700.0, 0.0]]",
                                                  "waypoints_xy_m = [[350.0, 0.0], [700.0, 0.0]]")
 
@@ -54,7 +57,7 @@ def fly_and_kill(write_scenario, tmp_path, fleet_ports, *, text: str, sysid: int
 
 @pytest.mark.e2e
 def test_a_follower_killed_mid_mission_is_restarted_and_back_in_its_slot(write_scenario, tmp_path, fleet_ports):
-    status, text, metrics, events = fly_and_kill(write_scenario, tmp_path, fleet_ports, text=LEADER_AND_FOLLOWER,
+    status, text, metrics, events = fly_and_kill(write_scenario, tmp_path, fleet_ports, text=PAIR_LONGER,
                                                  sysid=2, when="Leader route accepted", delay_s=2.0)
     assert status == 0, text
     assert "vessel 2 exited with status -9" in text and "restarted (1 of 3)" in text

@@ -15,6 +15,7 @@ from autopilot.mavlink.mission_server import ITEM_TIMEOUT_S, MAX_RETRIES
 from autopilot.mavlink.modes import Mode
 from autopilot.scenario import load_scenario
 from autopilot.vessel.core import CoreOutput, Link, PeerId, To, VesselCore
+from autopilot.vessel.persist import MemoryStore
 from autopilot.vessel.params import PARAM_TABLE
 from autopilot.vessel.route_delivery import ROUTE_RETRIES, ROUTE_RETRY_S, ROUTE_TIMEOUT_S
 from vessel_harness import GCS_COMPID, GCS_SYSID, ORIGIN, latlon_e7, write_chart_scenario
@@ -23,40 +24,6 @@ GCS_ADDR = ("127.0.0.1", 14550)
 SIM_ADDR = ("127.0.0.1", 14560)
 PEER_ADDR = {1: ("127.0.0.1", 14601), 2: ("127.0.0.1", 14602)}
 LEADER, FOLLOWER = 1, 2
-
-
-class MemoryStore:
-    """The core's state directory in memory; ``fail`` makes every save raise OSError."""
-
-    def __init__(self) -> None:
-        self.params: dict[str, float] = {}
-        self.mission: list | None = None
-        self.flight: dict | None = None
-        self.fail = False
-
-    def load_params(self) -> dict[str, float]:
-        return dict(self.params)
-
-    def save_params(self, overrides) -> None:
-        if self.fail:
-            raise OSError(28, "No space left on device")
-        self.params = dict(overrides)
-
-    def load_mission(self):
-        return self.mission
-
-    def save_mission(self, items) -> None:
-        if self.fail:
-            raise OSError(28, "No space left on device")
-        self.mission = list(items)
-
-    def load_flight(self):
-        return self.flight
-
-    def save_flight(self, record) -> None:
-        if self.fail:
-            raise OSError(28, "No space left on device")
-        self.flight = dict(record)
 
 
 def wire(msg: mavlink.MAVLink_message, *, src: int, comp: int = 1) -> mavlink.MAVLink_message:
@@ -249,7 +216,7 @@ def test_a_silent_upload_is_re_requested_then_cancelled(scenario):
 def test_a_mission_that_cannot_be_saved_is_refused(scenario):
     store = MemoryStore()
     core = make(scenario, store=store)
-    store.fail = True
+    store.fail_saves = True
     out = upload_mission(core, [(-500.0, 500.0)], now=1.0)
     assert [t.message.type for t in out.transmits if t.message.get_type() == "MISSION_ACK"] == [mavlink.MAV_MISSION_ERROR]
     assert core.helm.waypoints_xy_m == () and store.mission is None
@@ -335,7 +302,7 @@ def test_param_set_in_range_is_saved_and_broadcast_out_of_range_refused(scenario
     assert core.params["CRUISE_SPEED"] == 5.0 and core.helm.params["CRUISE_SPEED"] == 5.0
     assert store.params == {"CRUISE_SPEED": 5.0}
     assert texts(param_set(1.0, "NO_SUCH")) == ["PARAM_SET NO_SUCH: no such parameter"]
-    store.fail = True
+    store.fail_saves = True
     out = param_set(6.0)
     assert texts(out) == ["PARAM_SET CRUISE_SPEED: not saved (No space left on device)"]
     assert core.params["CRUISE_SPEED"] == 5.0

@@ -36,17 +36,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     scenario = check_fleet_arguments(args)
     out = default_out_dir(scenario.name, suffix="-up")
-    check_out_dir(out)
-    if not check_route_or_fail(scenario, prog="fleetpilot up"):
-        return EXIT_FAILED
-    with claim_port_base(args, scenario):
+    with claim_port_base(args, scenario):  # first: a busy base is one line and nothing is made
+        check_out_dir(out)
+        if not check_route_or_fail(scenario, prog="fleetpilot up"):
+            return EXIT_FAILED
         status, _ = asyncio.run(run_until_signal(lambda: _up(args, scenario, out)))
     return status
 
 
 async def _up(args: argparse.Namespace, scenario, out) -> int:
     from autopilot.ground.fleet_identity import check_fleet, new_fleet_id
-    from autopilot.ground.launcher import FleetProcesses
+    from autopilot.ground.launcher import FleetProcesses, signing_key_of
     from autopilot.ground.station import GcsError, GroundStation
     from autopilot.ground.supervisor import Supervisor
     from autopilot.ports import FleetPorts
@@ -54,13 +54,15 @@ async def _up(args: argparse.Namespace, scenario, out) -> int:
     ports = FleetPorts(port_base=args.port_base)
     fleet_id = new_fleet_id()
     processes = FleetProcesses(scenario_path=args.scenario, scenario=scenario, ports=ports, out_dir=out,
-                               speedup=args.speedup, mqtt_url=args.mqtt, fleet_id=fleet_id)
+                               speedup=args.speedup, mqtt_url=args.mqtt, fleet_id=fleet_id,
+                               signing_passphrase=args.signing_passphrase)
     supervisor = Supervisor(processes=processes)
     sysids = [v.sysid for v in scenario.vessels]
     try:
         processes.start()
         # a probe from an ephemeral port: the ground-station output stays free for the user's GCS
-        probe = await GroundStation.open(vessel_addrs={s: (ports.host, ports.vessel_gcs(s)) for s in sysids})
+        probe = await GroundStation.open(vessel_addrs={s: (ports.host, ports.vessel_gcs(s)) for s in sysids},
+                                         signing_key=signing_key_of(args.signing_passphrase))
         try:
             async with asyncio.TaskGroup() as tg:
                 heartbeat = tg.create_task(probe.heartbeat_loop(), name="probe-heartbeat")

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from autopilot.cli import BadInput
+from autopilot.cli.passphrase import add_signing_option, signing_key
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -26,6 +27,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="the launcher's fleet identity (1-16 hex digits), reported in AUTOPILOT_VERSION's uid")
     p.add_argument("--fresh", action="store_true",
                    help="a new flight: do not resume the flight record of the state directory (mode, armed, item)")
+    add_signing_option(p)
     p.set_defaults(handler=main)
 
 
@@ -37,6 +39,7 @@ def main(args: argparse.Namespace) -> int:
     from autopilot.vessel.process import VesselOptions, default_state_dir, run_vessel
 
     scenario = load_scenario(args.scenario)
+    key = signing_key(args)
     try:
         scenario.vessel(args.sysid)
     except KeyError:
@@ -55,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
     ports = FleetPorts(port_base=args.port_base)
     state_dir = args.state_dir or default_state_dir(scenario, sysid=args.sysid, port_base=args.port_base)
     options = VesselOptions(scenario=scenario, sysid=args.sysid, ports=ports, state_dir=state_dir,
-                            tlog_path=args.tlog, fleet_id=fleet_id, resume=not args.fresh)
+                            tlog_path=args.tlog, fleet_id=fleet_id, resume=not args.fresh, signing_key=key)
     try:
         return asyncio.run(run_vessel(options))
     except OSError as exc:

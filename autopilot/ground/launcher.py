@@ -97,6 +97,9 @@ class FleetProcesses:
     speedup: str = "max"
     mqtt_url: str | None = None  # also start the MQTT bridge (autopilot.ground.bridge), not critical
     fleet_id: int = 0  # given to every vessel (--fleet-id), reported in its AUTOPILOT_VERSION (0: none)
+    #: the fleet's signing passphrase (None: unsigned): handed to every child in its
+    #: environment (FLEETPILOT_SIGNING_PASSPHRASE), never on a command line that ps shows
+    signing_passphrase: str | None = field(default=None, repr=False)
     children: list[_Child] = field(default_factory=list)
 
     def state_dir(self, sysid: int) -> Path:
@@ -129,21 +132,23 @@ class FleetProcesses:
         first start has ``--fresh`` (a reused folder's flight record is not resumed), a restart
         (:meth:`respawn`) has not."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        env = signing_environment(self.signing_passphrase)
         for name, argv in self.commands():
             fresh = ("--fresh",) if name.startswith("vessel-") else ()
-            self.children.append(self._spawn(name, argv, log_mode="w", first_start_args=fresh))
+            self.children.append(self._spawn(name, argv, log_mode="w", env=env, first_start_args=fresh))
 
     def respawn(self, child: _Child) -> None:
         """Start a process that ended again, with the same command (its log appended to)."""
         child.log.close()
-        again = self._spawn(child.name, child.argv, log_mode="a")
+        again = self._spawn(child.name, child.argv, log_mode="a", env=signing_environment(self.signing_passphrase))
         child.popen, child.log = again.popen, again.log
 
-    def _spawn(self, name: str, argv: list[str], *, log_mode: str, first_start_args: tuple[str, ...] = ()) -> _Child:
+    def _spawn(self, name: str, argv: list[str], *, log_mode: str, env: dict[str, str],
+               first_start_args: tuple[str, ...] = ()) -> _Child:
         log = open(self.out_dir / f"{name}.log", log_mode, encoding="utf-8")
         try:
             popen = subprocess.Popen([*argv, *first_start_args], stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                     start_new_session=True, env=child_environment())
+                                     start_new_session=True, env=child_environment(env))
         except BaseException:
             log.close()
             raise
@@ -191,6 +196,18 @@ class FleetProcesses:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(c.popen.pid, signal.SIGKILL)
             c.log.close()
+
+
+def signing_environment(signing_passphrase: str | None) -> dict[str, str]:
+    """The children's environment: ours, with the fleet's passphrase in
+    FLEETPILOT_SIGNING_PASSPHRASE (or without that variable for an unsigned fleet)."""
+    from autopilot.mavlink.signing import PASSPHRASE_ENV
+
+    env = dict(os.environ)
+    env.pop(PASSPHRASE_ENV, None)
+    if signing_passphrase is not None:
+        env[PASSPHRASE_ENV] = signing_passphrase
+    return env
 
 
 # ------------------------------------------------------------------------------------------------
@@ -328,6 +345,7 @@ class RunOptions:
     timeout_s: float | None = None  # None: the scenario's time limit + WALL_TIMEOUT_MARGIN_S
     plots: bool = True
     mqtt_url: str | None = None  # publish the fleet to this MQTT broker (autopilot.ground.bridge)
+    signing_passphrase: str | None = field(default=None, repr=False)  # None: an unsigned fleet
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -399,7 +417,8 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
     vessel_addrs = {v.sysid: (ports.host, ports.vessel_gcs(v.sysid)) for v in scenario.vessels}
     try:
         gcs = await GroundStation.open(local_addr=(ports.host, ports.gcs_output), vessel_addrs=vessel_addrs,
-                                       tlog_dir=out_dir, on_event=recorder, wake_interval_s=GCS_WAKE_INTERVAL_S)
+                                       tlog_dir=out_dir, on_event=recorder, wake_interval_s=GCS_WAKE_INTERVAL_S,
+                                       signing_key=signing_key_of(options.signing_passphrase))
     except OSError as exc:
         recorder.close()
         raise FleetError(f"cannot listen on the ground-station port {ports.host}:{ports.gcs_output} "
@@ -410,7 +429,7 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
     fleet_id = new_fleet_id()
     processes = FleetProcesses(scenario_path=options.scenario_path, scenario=scenario, ports=ports,
                                out_dir=out_dir, speedup=options.speedup, mqtt_url=options.mqtt_url,
-                               fleet_id=fleet_id)
+                               fleet_id=fleet_id, signing_passphrase=options.signing_passphrase)
     note = view.note if view is not None else print_line
     supervisor = Supervisor(processes=processes, on_note=note)
     interrupted = False
@@ -456,6 +475,12 @@ async def _stop_uncancellable(processes: FleetProcesses) -> None:
     except asyncio.CancelledError:
         processes.kill_now()
         raise
+
+
+def signing_key_of(passphrase: str | None) -> bytes | None:
+    from autopilot.mavlink.signing import key_of_passphrase
+
+    return None if passphrase is None else key_of_passphrase(passphrase)
 
 
 def speedup_arg(text: str) -> str:

@@ -37,6 +37,7 @@ from autopilot.ground.mission_transfers import MissionTransfers
 from autopilot.ground.vessel_telemetry import VESSEL_COMPID, StatusEvent, StatusTextJoiner, VesselTelemetry
 from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.mavlink.modes import Mode, mode_number
+from autopilot.mavlink.signing import wall_clock_setup
 from autopilot.mavlink.tlog import TlogWriter
 
 #: messages after which a watcher looks again (they change a mode or a mission's progress)
@@ -101,6 +102,7 @@ class GroundStation(MissionTransfers):
         on_event: Callable[[StatusEvent], None] | None = None,
         params: GcsParams = GcsParams(),
         wake_interval_s: float = 0.0,
+        signing_key: bytes | None = None,
     ) -> "GroundStation":
         """Bind ``local_addr`` (``udpin:``; an ephemeral loopback port if None) and, for
         ``udpout:``, send to ``remote_addr``. ``vessel_addrs`` fixes where commands to a sysid
@@ -109,11 +111,12 @@ class GroundStation(MissionTransfers):
         batches, at most one wake of this process per interval (wall s;
         :meth:`autopilot.mavlink.link.MavEndpoint.open`): for a fleet stepping many times faster than
         real time, whose telemetry would otherwise wake the ground station thousands of times a
-        second. Raises OSError if the port cannot be bound."""
+        second. ``signing_key``: sign with it and take only what is signed with it (the
+        fleet's key; timestamps from the wall clock). Raises OSError if the port cannot be bound."""
         gcs = cls(params=params, vessel_addrs=vessel_addrs or {}, tlog_dir=tlog_dir, on_event=on_event)
         gcs.link = await MavEndpoint.open(sysid=params.sysid, compid=params.compid, local_addr=local_addr,
                                           remote_addr=remote_addr, on_message=gcs._handle, name="gcs",
-                                          wake_interval_s=wake_interval_s)
+                                          wake_interval_s=wake_interval_s, signing=wall_clock_setup(signing_key))
         return gcs
 
     async def close(self) -> None:
@@ -345,17 +348,31 @@ class GroundStation(MissionTransfers):
 # ------------------------------------------------------------------------------------------------
 # The fleet's mission, as both ``fleetpilot gcs`` and the launcher fly it
 # ------------------------------------------------------------------------------------------------
-async def arm_all(gcs: GroundStation, sysids: Sequence[int]) -> None:
-    """Arm every vessel (concurrently); the first failure is raised."""
-    async with asyncio.TaskGroup() as tg:
+@contextlib.asynccontextmanager
+async def _first_failure():
+    """A task group whose first GcsError is raised as itself (not in an ExceptionGroup), so
+    callers catch it as they catch one vessel's refusal."""
+    try:
+        async with asyncio.TaskGroup() as tg:
+            yield tg
+    except ExceptionGroup as group:
+        first = group.exceptions[0]
+        if isinstance(first, GcsError):
+            raise first from None
+        raise
+
+
+async def arm_all(gcs: GroundStation, sysids: Sequence[int], *, arm: bool = True) -> None:
+    """Arm (or disarm) every vessel (concurrently); the first failure is raised."""
+    async with _first_failure() as tg:
         for s in sysids:
-            tg.create_task(gcs.arm(s), name=f"arm-{s}")
+            tg.create_task(gcs.arm(s, arm=arm), name=f"{'arm' if arm else 'disarm'}-{s}")
 
 
 async def start_fleet(gcs: GroundStation, *, leader: int, followers: Sequence[int]) -> None:
     """Start the formation: the leader DO_SET_MODE AUTO then MISSION_START (as MAVSDK's
-    ``start_mission`` does), every follower DO_SET_MODE FOLLOW."""
-    async with asyncio.TaskGroup() as tg:
+    ``start_mission`` does), every follower DO_SET_MODE FOLLOW; the first failure is raised."""
+    async with _first_failure() as tg:
         for s in followers:
             tg.create_task(gcs.set_mode(s, Mode.FOLLOW), name=f"follow-{s}")
         await gcs.set_mode(leader, Mode.AUTO)
@@ -363,7 +380,7 @@ async def start_fleet(gcs: GroundStation, *, leader: int, followers: Sequence[in
 
 
 async def hold_all(gcs: GroundStation, sysids: Sequence[int]) -> None:
-    async with asyncio.TaskGroup() as tg:
+    async with _first_failure() as tg:
         for s in sysids:
             tg.create_task(gcs.set_mode(s, Mode.HOLD), name=f"hold-{s}")
 

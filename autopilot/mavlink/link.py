@@ -7,10 +7,10 @@ A datagram that is not valid MAVLink is counted and dropped, never raised. UDP k
 boundaries, so the parser is reset after every datagram: a truncated frame cannot poison the
 next one.
 
-Decoding: a datagram of whole, unsigned frames of known messages is decoded at once
-(:func:`autopilot.mavlink.codec.decode_datagram`); anything else (a signed frame, an unknown
-message id, a bad length or CRC, bytes that are not MAVLink) goes to ``parse_buffer`` with
-robust parsing.
+Decoding: a datagram of whole frames of known messages, unsigned (or, for an endpoint with a
+key, signed) is decoded at once (:func:`autopilot.mavlink.codec.decode_datagram`); anything
+else (an unknown message id, a bad length or CRC, bytes that are not MAVLink, an unsigned
+frame at an endpoint with a key) goes to ``parse_buffer`` with robust parsing.
 
 Receiving: each wake of the event loop reads every datagram queued on the socket (up to
 :data:`MAX_DATAGRAMS_PER_WAKE`), in order, so a burst costs one loop iteration rather than one
@@ -24,6 +24,15 @@ telemetry message; a datagram after a quiet interval is still read at once. With
 
 Sending encodes with the endpoint's own sysid/compid and sequence number (MAVLink 2, common
 dialect; :func:`autopilot.mavlink.codec.frame_of` for frames given by constructor arguments).
+
+Signing (:mod:`autopilot.mavlink.signing`): an endpoint given a
+:class:`~autopilot.mavlink.signing.SigningSetup` (at :meth:`MavEndpoint.open` or later with
+:meth:`MavEndpoint.set_signing`) signs every frame it sends with its key, link id and a
+timestamp kept at or above the wall clock's, and accepts only messages signed with the key
+(RADIO_STATUS and RADIO excepted) whose timestamps move forward per stream; every datagram then
+is checked as pymavlink checks it (the fast path takes a datagram of signed frames only and
+checks each with pymavlink's ``check_signature``; anything unsigned goes to pymavlink's parser).
+What the policy refuses is counted in :attr:`LinkStats.signing_refused`, not as invalid.
 An optional :class:`autopilot.mavlink.tlog.TlogWriter` records every message in and out.
 """
 
@@ -32,12 +41,14 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.codec import decode_datagram, frame_of
+from autopilot.mavlink.signing import SigningMAVLink, SigningSetup, apply_signing, signing_timestamp
 from autopilot.mavlink.tlog import TlogWriter
 
 Address = tuple[str, int]
@@ -68,6 +79,8 @@ class LinkStats:
     wakes: int = 0
     datagrams_out: int = 0
     bytes_out: int = 0
+    #: messages refused by the signing policy (unsigned, wrongly signed, replayed)
+    signing_refused: int = 0
 
     def as_dict(self) -> dict[str, int | dict[str, int]]:
         """The counters as plain JSON-able values (``by_type_in`` sorted by type)."""
@@ -75,7 +88,7 @@ class LinkStats:
                 "messages_in": self.messages_in,
                 "invalid_datagrams": self.invalid_datagrams, "datagrams_out": self.datagrams_out,
                 "bytes_out": self.bytes_out, "messages_out": self.messages_out, "send_errors": self.send_errors,
-                "by_type_in": dict(sorted(self.by_type_in.items()))}
+                "signing_refused": self.signing_refused, "by_type_in": dict(sorted(self.by_type_in.items()))}
 
 
 class MavEndpoint(asyncio.DatagramProtocol):
@@ -98,6 +111,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
         name: str,
         sock: socket.socket | None = None,
         wake_interval_s: float = 0.0,
+        signing: SigningSetup | None = None,
     ) -> None:
         self.name = name
         self.sysid = sysid
@@ -112,8 +126,9 @@ class MavEndpoint(asyncio.DatagramProtocol):
         self._wake_interval_s = wake_interval_s
         self._resume_handle: asyncio.TimerHandle | None = None
         self._closed = asyncio.get_running_loop().create_future()
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav = SigningMAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self.set_signing(signing)
 
     # -- life cycle ---------------------------------------------------------------------------
     @classmethod
@@ -128,6 +143,7 @@ class MavEndpoint(asyncio.DatagramProtocol):
         tlog: TlogWriter | None = None,
         name: str = "link",
         wake_interval_s: float = 0.0,
+        signing: SigningSetup | None = None,
     ) -> "MavEndpoint":
         """Bind ``local_addr`` (or an ephemeral loopback port) and return the endpoint.
 
@@ -135,7 +151,9 @@ class MavEndpoint(asyncio.DatagramProtocol):
         reply goes to whoever sent last. ``wake_interval_s`` (wall s, >= 0, ``math.inf`` for
         never): the shortest time between two wakes of this endpoint by incoming datagrams (see
         the module's docstring); 0, the default, reads each datagram as it comes. Raises
-        OSError if the address cannot be bound, ValueError for a bad ``wake_interval_s``."""
+        OSError if the address cannot be bound, ValueError for a bad ``wake_interval_s``.
+        ``signing``: sign and check with this key and link id (None: unsigned, as MAVLink 2
+        without signing)."""
         if not wake_interval_s >= 0.0:
             raise ValueError(f"wake_interval_s must be >= 0 s (or math.inf), got {wake_interval_s!r}")
         host, port = local_addr or ("127.0.0.1", 0)
@@ -149,7 +167,8 @@ class MavEndpoint(asyncio.DatagramProtocol):
             loop = asyncio.get_running_loop()
             _, protocol = await loop.create_datagram_endpoint(
                 lambda: cls(sysid=sysid, compid=compid, on_message=on_message, default_remote=remote_addr,
-                            tlog=tlog, name=name, sock=sock, wake_interval_s=wake_interval_s),
+                            tlog=tlog, name=name, sock=sock, wake_interval_s=wake_interval_s,
+                            signing=signing),
                 sock=sock,
             )
         except BaseException:
@@ -166,6 +185,15 @@ class MavEndpoint(asyncio.DatagramProtocol):
 
     def set_handler(self, on_message: MessageHandler | None) -> None:
         self._on_message = on_message
+
+    def set_signing(self, setup: SigningSetup | None) -> None:
+        """Sign (and require signatures) with ``setup`` from now on; None: unsigned again."""
+        apply_signing(self.mav, setup)
+
+    @property
+    def signing_timestamp(self) -> int:
+        """The timestamp the next signed frame gets (10 us units since 2015; 0 unsigned)."""
+        return self.mav.signing.timestamp if self.mav.signing.secret_key is not None else 0
 
     def close(self) -> None:
         if self._resume_handle is not None:
@@ -233,19 +261,27 @@ class MavEndpoint(asyncio.DatagramProtocol):
     def _handle_datagram(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
-        msgs = decode_datagram(data) if self.mav.signing.secret_key is None else None
-        if msgs is None:
+        signing = self.mav.signing
+        rejected_before = signing.reject_count
+        # with a key, the fast path takes only signed frames (and checks them as pymavlink
+        # does); an unsigned frame always goes to pymavlink's parser, which applies the policy
+        msgs = decode_datagram(data, self.mav)
+        slow = msgs is None
+        if slow:
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises a few non-MAVError types on hostile input
                 msgs = None
             finally:
                 self._reset_parser()
+        refused = signing.reject_count - rejected_before
+        self.stats.signing_refused += refused
         if msgs is None:
             self.stats.invalid_datagrams += 1
             return
         good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-        if len(good) != len(msgs) or not msgs:
+        # refused frames are BAD_DATA in the slow path's list, left out of the fast path's
+        if len(good) + (refused if slow else 0) != len(msgs) or not (msgs or refused):
             self.stats.invalid_datagrams += 1
         if not good:
             return
@@ -268,10 +304,21 @@ class MavEndpoint(asyncio.DatagramProtocol):
     # -- sending ------------------------------------------------------------------------------
     def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
         """The frame of ``msg`` with this endpoint's next sequence number (pymavlink's ``pack``
-        uses ``mav.seq`` but, unlike its ``MAVLink.send``, does not advance it)."""
+        uses ``mav.seq`` but, unlike its ``MAVLink.send``, does not advance it); signed if the
+        endpoint signs, its timestamp first raised to the wall clock's."""
+        self._refresh_signing_clock()
         frame = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return frame
+
+    def _refresh_signing_clock(self) -> None:
+        """A signed frame's timestamp is never behind the wall clock (MAVProxy raises it every
+        10 s only): a receiver takes a new stream only within 60 s of its own timestamp, and a
+        vessel just restarted is up to 60 s ahead (its stored timestamp + 60 s), so a sender
+        lagging the clock would be refused by it."""
+        signing = self.mav.signing
+        if signing.sign_outgoing:
+            signing.timestamp = max(signing.timestamp, signing_timestamp(time.time()))
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
         """Encode ``msg`` (an ``mavlink.MAVLink_*_message``) and send it to ``addr``, else the
@@ -296,11 +343,8 @@ class MavEndpoint(asyncio.DatagramProtocol):
     def send_args_together(self, items: list[tuple[type, tuple | list]], addr: Address | None = None) -> None:
         """As :meth:`send_together`, for messages given as (message class, constructor
         arguments): framed by :func:`frame_of` without building the message objects (the
-        simulator's two HIL messages per vessel per step). Unsigned only: an endpoint that signs
-        builds the messages and packs them as :meth:`send_together` does."""
-        if self.mav.signing.sign_outgoing:
-            self.send_together([msgtype(*args) for msgtype, args in items], addr)
-            return
+        simulator's two HIL messages per vessel per step), signed as :meth:`send` signs."""
+        self._refresh_signing_clock()
         frames = []
         for msgtype, args in items:
             frames.append(frame_of(self.mav, msgtype, args))

@@ -59,6 +59,7 @@ from autopilot.state import NavState, SectorScan
 from autopilot.vessel.commands import COMMAND_MESSAGES, CommandService
 from autopilot.vessel.failsafe import Failsafes
 from autopilot.vessel.flight_record import FlightRecorder
+from autopilot.vessel.link_signing import SIGNING_MESSAGES, SigningService, VesselSigning
 from autopilot.vessel.missions import MissionService
 from autopilot.vessel.output import CoreOutput, Link, PeerId, To, Transmit
 from autopilot.vessel.parameters import PARAM_MESSAGES, ParameterService
@@ -126,10 +127,12 @@ class VesselCore:
     always get telemetry (the launcher's ground-station port), besides those heard. ``fleet_id``:
     the launcher's identity of its fleet, reported in AUTOPILOT_VERSION's ``uid`` (0: none).
     ``resume``: resume the store's flight record, if any (a warm restart,
-    :mod:`autopilot.vessel.flight_record`); False: a new flight."""
+    :mod:`autopilot.vessel.flight_record`); False: a new flight. ``signing``: the signing store
+    and start key (:mod:`autopilot.vessel.link_signing`; None: in memory)."""
 
     def __init__(self, *, scenario: Scenario, sysid: int, store: VesselStore,
-                 ground_stations: Sequence[Address] = (), fleet_id: int = 0, resume: bool = True) -> None:
+                 ground_stations: Sequence[Address] = (), fleet_id: int = 0, resume: bool = True,
+                 signing: VesselSigning | None = None) -> None:
         self.scenario, self.sysid, self.fleet_id = scenario, sysid, fleet_id
         self.chart = scenario.chart
         self.parameters = ParameterService(self, scenario=scenario, store=store)
@@ -139,6 +142,7 @@ class VesselCore:
         self.ground_stations = GroundStations(ground_stations)
         self.missions = MissionService(self, store=store)
         self.commands = CommandService(self)
+        self.signing = SigningService(self, signing=signing)
         self.peers = PeerTable(max_speed_mps=SPEED_MARGIN * max(self.params["SPD_MAX"], self.params["FORM_SPD_MAX"]))
         self.pilot = Pilot.for_vessel(scenario, sysid=sysid, params=self.params, helm=self.helm, peers=self.peers)
         self.peer_sysids = frozenset(v.sysid for v in scenario.vessels if v.sysid != sysid)
@@ -179,8 +183,9 @@ class VesselCore:
         """The boot: warnings about the state directory as STATUSTEXT, the first heartbeats."""
         out = CoreOutput()
         self._boot(now)
-        for text in self.parameters.warnings + self.missions.warnings + self.flight.warnings:
+        for text in self.parameters.warnings + self.missions.warnings + self.flight.warnings + self.signing.warnings:
             self.announce(out, mavlink.MAV_SEVERITY_WARNING, text)
+        self.signing.start(out, now)
         self.send_heartbeats(out)
         return out
 
@@ -214,6 +219,7 @@ class VesselCore:
         self.failsafes.handle_timer(out, now)
         self.ground_stations.expire(now)
         self.missions.handle_timer(out, now)
+        self.signing.handle_timer(out, now)
         for service in (self.route_receiver, self.route_delivery):
             if service is not None:
                 service.handle_timer(out, now)
@@ -232,7 +238,7 @@ class VesselCore:
         if self._boot_s is None:
             return None
         times = [self._next_sim_heartbeat_s, self.failsafes.next_timer(), self.ground_stations.next_timer(),
-                 self.missions.next_timer()]
+                 self.missions.next_timer(), self.signing.next_timer()]
         times += [s.next_timer() for s in (self.route_receiver, self.route_delivery) if s is not None]
         # wall-clock telemetry: once the simulator is silent, on the schedule (restarted on the switch)
         dead_s = self.failsafes.sim_dead_at_s()
@@ -308,7 +314,9 @@ class VesselCore:
         is_state = msg.get_type() == "HIL_STATE_QUATERNION"
         drop = self.sim_link.admit(src_sysid=msg.get_srcSystem(), src_compid=msg.get_srcComponent(), addr=addr,
                                    time_s=msg.time_usec * 1e-6, link_live=self.failsafes.sim_live(now),
-                                   is_state=is_state)
+                                   is_state=is_state,
+                                   # the link checked the signature before the core saw it
+                                   signed=self.signing.key is not None and bool(getattr(msg, "_signed", False)))
         if drop is None:
             return True
         if self.sim_link.dropped[drop] == 1:
@@ -346,6 +354,8 @@ class VesselCore:
             self.commands.handle(out, msg, addr, now)
         elif mtype in PARAM_MESSAGES:
             self.parameters.handle(out, msg, addr)
+        elif mtype in SIGNING_MESSAGES:
+            self.signing.handle(out, msg, now)
         # HEARTBEAT, REQUEST_DATA_STREAM (streams are fixed), FILE_TRANSFER_PROTOCOL (MAVProxy
         # falls back to PARAM_REQUEST_LIST) and anything else: heard, nothing to answer.
 

@@ -28,7 +28,7 @@ import math
 import os
 import tempfile
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -163,3 +163,40 @@ class StateDir:
                 data.get("flight"), dict):
             raise StateFileError(f"{self.flight_path}: not a version-{FORMAT_VERSION} flight file")
         return data["flight"]
+
+
+@dataclass(kw_only=True)
+class MemoryStore:
+    """A vessel's state directory in memory (the core's ``store`` in tests and in the in-process
+    fleet): ``params`` starts as stored PARAM_SET values; with ``fail_saves`` every save raises
+    OSError (a full disk), as :class:`StateDir` may."""
+
+    params: dict[str, float] = field(default_factory=dict)
+    mission: list[dict[str, Any]] | None = None
+    flight: dict[str, Any] | None = None
+    fail_saves: bool = False
+
+    def _check_save(self) -> None:
+        if self.fail_saves:
+            raise OSError(28, "No space left on device")
+
+    def load_params(self) -> dict[str, float]:
+        return dict(self.params)
+
+    def save_params(self, overrides: Mapping[str, float]) -> None:
+        self._check_save()
+        self.params = dict(overrides)
+
+    def load_mission(self) -> list[dict[str, Any]] | None:
+        return None if self.mission is None else list(self.mission)
+
+    def save_mission(self, items: list[dict[str, Any]]) -> None:
+        self._check_save()
+        self.mission = list(items)
+
+    def load_flight(self) -> dict[str, Any] | None:
+        return None if self.flight is None else dict(self.flight)
+
+    def save_flight(self, record: Mapping[str, Any]) -> None:
+        self._check_save()
+        self.flight = dict(record)

@@ -11,8 +11,8 @@ these hold, each a pure function below:
    stamp, or after :attr:`SimLinkLimits.resync_frames` consecutive frames from that one address
    that are plausible steps from each other. A signed frame (MAVLink 2 signing, checked by the
    link before the core sees it) with a plausible stamp may re-learn at once: the ``signed``
-   argument of :meth:`SimLinkGate.admit` is that hook (the core passes False until signing
-   tells it);
+   argument of :meth:`SimLinkGate.admit` is that hook (the core passes True for a frame that came
+   signed to a vessel that has a key);
 3. **time** (:func:`time_verdict`): ``time_usec`` (simulation time, microseconds) moves forward
    by plausible steps. With ``T_last`` the last state taken, a stamp is *from the future* when
    ``T > T_last + step_max_s + future_bound_s`` and *far in the past* when
