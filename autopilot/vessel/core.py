@@ -379,9 +379,10 @@ class VesselCore:
             self.invalid_peer_messages += 1
             return
         report = decode_global_position_int(msg)
+        time_s = self.vessel_time_s(now)  # stamped on receipt, the vessel's clock
         try:
             self.peers.update(PeerState(sysid=src, xy_m=self.chart.local_of(report.lat_deg, report.lon_deg),
                                         velocity_xy_mps=report.vel_en_mps, heading_rad=report.course_or_heading_rad,
-                                        time_s=self.vessel_time_s(now)), now_s=self.vessel_time_s(now))
+                                        time_s=time_s), now_s=time_s)
         except ValueError:
             self.invalid_peer_messages += 1

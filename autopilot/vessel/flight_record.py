@@ -88,6 +88,7 @@ class FlightRecorder:
         self.store = store
         self.warnings: list[str] = []
         self._saved: FlightRecord | None = None
+        self._saved_key: tuple | None = None  # a cheap fingerprint of _saved (see _key)
         self.resume: FlightRecord | None = None  # the stored record, until resumed
         if not resume:
             return  # a new flight: the first change overwrites the stored record
@@ -106,19 +107,31 @@ class FlightRecorder:
             leader_route_xy_m=follower.leader_route_xy_m if follower is not None else (),
             slot_fwd_stbd_m=follower.slots_fwd_stbd_m[follower.sysid] if follower is not None else None)
 
+    def _key(self) -> tuple:
+        """What the record is made of, cheaply: the helm's scalars and the leader route's identity
+        (a new route is a new tuple; the saved record keeps the old one alive, so its id is not
+        reused). Called after every message, so no record is built when nothing changed."""
+        helm, follower = self.core.helm, self.core.pilot.follower
+        route = follower.leader_route_xy_m if follower is not None else ()
+        return helm.mode, helm.armed, helm.current_seq, helm.mission_complete, helm.home_xy_m, id(route)
+
     def save_if_changed(self, out: CoreOutput) -> None:
         """Write the record if it differs from the one written last (not before the resume)."""
         if self.resume is not None:
             return
+        key = self._key()
+        if key == self._saved_key:
+            return
         record = self.snapshot()
         if record == self._saved:
+            self._saved_key = key
             return
         try:
             self.store.save_flight(record.to_json())
         except OSError as exc:  # the vessel flies on; the next change tries again
             out.log(f"flight record not saved: {exc}")
             return
-        self._saved = record
+        self._saved, self._saved_key = record, key
 
     def resume_if_due(self, out: CoreOutput, now: float) -> None:
         """After the first valid simulator state: resume the stored record (once)."""
