@@ -55,8 +55,10 @@ arrives, a race over UDP (a state that comes before the receiver's own frame of 
 instant is stamped a step early, and the peer looks 1.5 m ahead); the in-process fleet
 delivers the states of an instant after every frame of it, and delivering them as soon as they
 are sent (in the scenario's order) converges at 843.0 s instead: the UDP runs lie between the
-two. Its tolerance is the spread plus that offset, 4.0 + 1.0 s, plus one sample of
-trajectory.csv (1 s: convergence is read from its rows), 6.0 s.
+two. One more UDP run, on a machine at load 5 (three fleets' tests at once), converged at
+848.8 s, so the spread over all thirteen is 5.2 s. The tolerance is that spread plus the offset,
+5.2 + 1.0 s, plus one sample of trajectory.csv (1 s: convergence is read from its rows), rounded
+up: 8.0 s.
 """
 
 from __future__ import annotations
@@ -71,7 +73,7 @@ SCENARIO = "paper-obstacles"
 EPISODE_TOLERANCE_S = 5.0
 #: the largest difference allowed in the formation's convergence time, s from the mission start
 #: (the UDP runs' spread, the in-process fleet's offset from them and one trajectory sample)
-CONVERGENCE_TOLERANCE_S = 6.0
+CONVERGENCE_TOLERANCE_S = 8.0
 #: the largest difference allowed in the virtual obstacle's place, per coordinate, m (the UDP
 #: runs' spread and half a metre)
 VIRTUAL_OBSTACLE_TOLERANCE_M = 1.5
