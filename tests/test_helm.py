@@ -65,7 +65,7 @@ def test_leader_flies_the_fms_route_across_the_islands_and_holds_at_the_goal(mis
                                 stop=lambda h, ev: h.mode == Mode.HOLD and h.mission_complete)
     goal = scenario.mission.waypoints_xy_m[-1]
     assert helm.mission_complete and helm.mode == Mode.HOLD
-    assert [e.seq for e in events if e.kind == "reached"] == [1]
+    assert [e.seq for e in events if e.kind == "reached"] == list(range(1, len(scenario.mission.waypoints_xy_m) + 1))
     assert math.dist(track[-1], goal) <= helm.params["WP_RADIUS"] + 1.0
     clearance = scenario.chart.clearance_m(track)
     assert not any(scenario.chart.is_land(p) for p in track[::5])
