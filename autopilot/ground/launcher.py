@@ -132,23 +132,23 @@ class FleetProcesses:
         first start has ``--fresh`` (a reused folder's flight record is not resumed), a restart
         (:meth:`respawn`) has not."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        env = signing_environment(self.signing_passphrase)
         for name, argv in self.commands():
             fresh = ("--fresh",) if name.startswith("vessel-") else ()
-            self.children.append(self._spawn(name, argv, log_mode="w", env=env, first_start_args=fresh))
+            self.children.append(self._spawn(name, argv, log_mode="w", first_start_args=fresh))
 
     def respawn(self, child: _Child) -> None:
         """Start a process that ended again, with the same command (its log appended to)."""
         child.log.close()
-        again = self._spawn(child.name, child.argv, log_mode="a", env=signing_environment(self.signing_passphrase))
+        again = self._spawn(child.name, child.argv, log_mode="a")
         child.popen, child.log = again.popen, again.log
 
-    def _spawn(self, name: str, argv: list[str], *, log_mode: str, env: dict[str, str],
-               first_start_args: tuple[str, ...] = ()) -> _Child:
+    def _spawn(self, name: str, argv: list[str], *, log_mode: str, first_start_args: tuple[str, ...] = ()) -> _Child:
+        """One child, its environment ours with the fleet's passphrase (if any) and our pid (its lifeline)."""
         log = open(self.out_dir / f"{name}.log", log_mode, encoding="utf-8")
         try:
             popen = subprocess.Popen([*argv, *first_start_args], stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                     start_new_session=True, env=child_environment(env))
+                                     start_new_session=True,
+                                     env=child_environment(signing_environment(self.signing_passphrase)))
         except BaseException:
             log.close()
             raise
