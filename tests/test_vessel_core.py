@@ -17,7 +17,8 @@ from autopilot.scenario import load_scenario
 from autopilot.vessel.core import CoreOutput, Link, PeerId, To, VesselCore
 from autopilot.vessel.persist import MemoryStore
 from autopilot.vessel.params import PARAM_TABLE
-from autopilot.vessel.route_delivery import ROUTE_RETRIES, ROUTE_RETRY_S, ROUTE_TIMEOUT_S
+from autopilot.vessel.backoff import Backoff
+from autopilot.vessel.route_delivery import ROUTE_RETRIES, ROUTE_TIMEOUT_S
 from vessel_harness import GCS_COMPID, GCS_SYSID, ORIGIN, latlon_e7, write_chart_scenario
 
 GCS_ADDR = ("127.0.0.1", 14550)
@@ -166,9 +167,9 @@ def test_arm_mode_and_mission_start_are_acknowledged(scenario):
     assert "Planning DIRECT route to 1 waypoints" in texts(out)
     out = core.plan_finished(job, route=job.run(), error=None, now=1.5)
     assert texts(out)[0] == "Route planned: 2 points in 0.7 s"
-    # the leader's route goes to the follower over the peer link
+    # the leader announces the route's version to the fleet, then sends it to the follower
     assert [(t.link, t.to, t.message.get_type()) for t in out.transmits if t.link is Link.PEER] == [
-        (Link.PEER, PeerId(FOLLOWER), "MISSION_COUNT")]
+        (Link.PEER, To.FLEET, "NAMED_VALUE_INT"), (Link.PEER, PeerId(FOLLOWER), "MISSION_COUNT")]
 
 
 def test_requested_messages_follow_the_ack(scenario):
@@ -375,23 +376,33 @@ def test_the_follower_gets_the_leaders_route(scenario):
     assert follower.helm.waypoints_xy_m == ()  # the leader's route, not the follower's mission
 
 
-def test_a_follower_that_never_answers_gets_the_route_again_after_the_retry_period(scenario):
+def test_a_follower_that_never_answers_gets_the_route_again_with_exponential_backoff(scenario):
     fleet = Fleet(scenario)
     fleet.drop = True
     fleet.start_leader()
-    fleet.run_leader_timers(1.0 + 2 * (ROUTE_RETRIES + 1) * ROUTE_TIMEOUT_S + ROUTE_RETRY_S + 0.1)
+    base_s = Backoff().base_s  # the defaults of RTE_RETRY_S and RTE_RETRY_MAX_S
+    attempt_s = (ROUTE_RETRIES + 1) * ROUTE_TIMEOUT_S  # one push, until it is given up
+    starts = [1.0]
+    for k in range(2):  # the next push after base, then 2 * base
+        starts.append(starts[-1] + attempt_s + base_s * 2 ** k)
+    fleet.run_leader_timers(starts[-1] + attempt_s - 0.1)
     counts = fleet.peer_sends(LEADER, "MISSION_COUNT")
-    first_try = [1.0 + k * ROUTE_TIMEOUT_S for k in range(ROUTE_RETRIES + 1)]
-    given_up_s = 1.0 + (ROUTE_RETRIES + 1) * ROUTE_TIMEOUT_S
-    second_try = [given_up_s + ROUTE_RETRY_S + k * ROUTE_TIMEOUT_S for k in range(ROUTE_RETRIES + 1)]
-    assert counts == pytest.approx(first_try + second_try)
-    assert fleet.peer_sends(LEADER, "MISSION_ACK") == pytest.approx([given_up_s, second_try[-1] + ROUTE_TIMEOUT_S])
+    assert counts == pytest.approx([s + k * ROUTE_TIMEOUT_S for s in starts for k in range(ROUTE_RETRIES + 1)])
+    assert fleet.peer_sends(LEADER, "MISSION_ACK") == pytest.approx([s + attempt_s for s in starts[:-1]])
     # one warning for the version, however often it fails
     assert [t for t in fleet.texts(LEADER) if t.startswith("Route not")] == ["Route not delivered to 2: no answer"]
     fleet.drop = False
-    fleet.run_leader_timers(second_try[-1] + ROUTE_TIMEOUT_S + ROUTE_RETRY_S + 0.1)
+    fleet.run_leader_timers(starts[-1] + attempt_s + 4 * base_s + 0.1)
     assert fleet.cores[LEADER].route_delivery.delivered(FOLLOWER) == 1
     assert len(fleet.cores[FOLLOWER].pilot.follower.leader_route_xy_m) >= 2
+
+
+def test_the_backoff_doubles_from_its_base_to_its_cap():
+    backoff = Backoff(base_s=2.0, max_s=30.0)
+    assert [backoff.delay_s(n) for n in range(1, 7)] == [2.0, 4.0, 8.0, 16.0, 30.0, 30.0]
+    assert backoff.delay_s(10_000) == 30.0
+    with pytest.raises(ValueError):
+        Backoff(base_s=40.0, max_s=30.0)
 
 
 def test_a_refused_route_is_reported_once_and_not_retried(scenario):
@@ -402,9 +413,10 @@ def test_a_refused_route_is_reported_once_and_not_retried(scenario):
     refusal = wire(mavlink.MAVLink_mission_ack_message(LEADER, 1, mavlink.MAV_MISSION_DENIED, 0), src=FOLLOWER)
     out = leader.receive(Link.PEER, refusal, PEER_ADDR[FOLLOWER], 1.2)
     assert texts(out) == ["Route not delivered to 2: MAV_MISSION_DENIED"]
-    assert leader.route_delivery.next_timer() is None
+    assert leader.route_delivery.followers[FOLLOWER].retry_at_s is None  # no push: only the announcements
     fleet.run_leader_timers(30.0)
     assert fleet.peer_sends(LEADER, "MISSION_COUNT") == [1.0]
+    assert fleet.peer_sends(LEADER, "NAMED_VALUE_INT") == pytest.approx([1.0 + k for k in range(30)])
 
 
 def test_a_route_from_anyone_but_the_leader_is_denied(scenario):

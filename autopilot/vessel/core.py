@@ -27,7 +27,10 @@ What the vessel does, by link:
   receipt with the vessel's clock; from a sysid not in the scenario, from an address other than
   the one that peer's first message came from (:mod:`autopilot.vessel.peer_link`) or with bad
   fields counted in :attr:`VesselCore.invalid_peer_messages`; positions bounded by the table),
-  this vessel's to the fleet at 5 Hz of simulation time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`).
+  this vessel's to the fleet at 5 Hz of simulation time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`),
+  in versions it announces; a message addressed to another vessel (a radio hears all in range) is
+  not for this one; a follower relays the leader's traffic and every vessel takes relayed frames
+  as heard from their origin (:mod:`autopilot.vessel.relay`, TUNNEL; no address check for them).
 
 The vessel's clock (:meth:`VesselCore.vessel_time_s`) is simulation time (HIL ``time_usec``)
 while states come within ``SIM_TIMEOUT_S``, else host time since :meth:`VesselCore.start`;
@@ -64,8 +67,10 @@ from autopilot.vessel.missions import MissionService
 from autopilot.vessel.output import CoreOutput, Link, PeerId, To, Transmit
 from autopilot.vessel.parameters import PARAM_MESSAGES, ParameterService
 from autopilot.vessel.params import Params
+from autopilot.mavlink.tunnel import is_relay_tunnel
 from autopilot.vessel.peer_link import PeerAddresses
 from autopilot.vessel.pilot import Pilot
+from autopilot.vessel.relay import ROUTE_VERSION_NAME, Relay
 from autopilot.vessel.route_delivery import RouteDelivery, RouteReceiver
 from autopilot.vessel.sim_link import SimLinkGate, SimLinkLimits
 from autopilot.vessel.streams import GroundStations, Telemetry
@@ -151,6 +156,8 @@ class VesselCore:
         self.route_delivery = RouteDelivery(self, followers=followers) if followers else None
         self.route_receiver = (None if self.pilot.follower is None
                                else RouteReceiver(self, leader=scenario.leader.sysid))
+        self.relay = Relay(sysid=sysid, leader=scenario.leader.sysid, fleet=frozenset(v.sysid for v in scenario.vessels),
+                           relays=self.pilot.follower is not None)
         self.flight = FlightRecorder(self, store=store, resume=resume)
         self.nav: NavState | None = None
         self.scan: SectorScan | None = None
@@ -366,8 +373,30 @@ class VesselCore:
         if src in self.peer_sysids and not self.peer_addresses.admit(src, addr, now):
             self.invalid_peer_messages += 1  # another address claiming a peer's sysid
             return
+        relay = self.relay
+        relay.update(params=self.params, values=self.params.values, key=self.signing.key)
+        if is_relay_tunnel(msg):
+            # a relayed frame is heard from its origin, whichever vessel (address) relayed it
+            inner = relay.unwrap(out, msg, now)
+            if inner is not None:
+                self._on_peer_frame(out, inner, addr, now)
+        elif not relay.heard(out, msg, now):  # (True: a relayed copy of it came first)
+            self._on_peer_frame(out, msg, addr, now)
+
+    def _on_peer_frame(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> None:
+        """A peer's message, heard directly or relayed; one addressed to another vessel (a radio
+        hears everything in range) is not for this one."""
+        src = msg.get_srcSystem()
+        if src == self.sysid:
+            return
         mtype = msg.get_type()
+        if mtype == "NAMED_VALUE_INT":
+            if self.route_receiver is not None and src == self.scenario.leader.sysid and msg.name == ROUTE_VERSION_NAME:
+                self.route_receiver.announcement(out, msg, now)
+            return
         if mtype in PROTOCOL_MESSAGES:
+            if msg.target_system not in (0, self.sysid):
+                return
             if self.route_receiver is not None:
                 self.route_receiver.handle(out, msg, addr, now)
             elif self.route_delivery is not None:

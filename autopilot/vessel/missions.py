@@ -10,6 +10,7 @@ chart; a damaged or refused one is dropped with a warning for the ground station
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -17,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.mavlink.link import Address
 from autopilot.mavlink.mission_server import Client, MissionRefusal, MissionServer, Notice, Output
 from autopilot.navigation.mission import ChartRules, Mission, mission_from_json
-from autopilot.vessel.output import CoreOutput, Link, To
+from autopilot.vessel.output import CoreOutput, Destination, Link, To
 from autopilot.vessel.persist import StateFileError
 from autopilot.vessel.senders import CommandSenders
 
@@ -25,14 +26,15 @@ if TYPE_CHECKING:
     from autopilot.vessel.core import VesselCore, VesselStore
 
 
-def emit(core: "VesselCore", out: CoreOutput, link: Link, output: Output) -> None:
-    """A mission server's output into the core's: replies on ``link`` to the address the
-    client spoke from, notices as STATUSTEXT to every ground station."""
+def emit(core: "VesselCore", out: CoreOutput, link: Link, output: Output,
+         to: Callable[[Client], Destination] | None = None) -> None:
+    """A mission server's output into the core's: replies on ``link`` to ``to(client)`` (by
+    default the address the client spoke from), notices as STATUSTEXT to every ground station."""
     for item in output:
         if isinstance(item, Notice):
             core.announce(out, item.severity, item.text)
         else:
-            out.send(link, item.message, item.client.addr)
+            out.send(link, item.message, item.client.addr if to is None else to(item.client))
 
 
 def client_of(msg: mavlink.MAVLink_message, addr: Address) -> Client:

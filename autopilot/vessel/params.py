@@ -36,6 +36,8 @@ from autopilot.formation.apf import APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams
 from autopilot.formation.consensus import FORMATION_PARAM_NAMES, FormationGains
 from autopilot.scenario import Scenario, ScenarioError
 from autopilot.units import KNOT_MPS
+from autopilot.vessel.backoff import BACKOFF_PARAM_NAMES, Backoff
+from autopilot.vessel.relay import RELAY_PARAM_NAMES, RelayParams
 
 #: MAVLink's limit on a parameter name (PARAM_SET.param_id is char[16]).
 PARAM_NAME_MAX_CHARS = 16
@@ -78,12 +80,15 @@ class ParamSpec:
         return value
 
 
-#: The formation laws configured by parameters: each law's frozen dataclass and its map of
-#: field -> parameter name (the law's ``from_params`` builds it from the values in force).
+#: The formation laws (and the route's backoff and the relay) configured by parameters: each
+#: one's frozen dataclass and its map of field -> parameter name (its ``from_params`` builds it
+#: from the values in force).
 LAW_PARAMS: tuple[tuple[type, Mapping[str, str]], ...] = (
     (FormationGains, FORMATION_PARAM_NAMES),
     (ApfParams, APF_PARAM_NAMES),
     (PeerRepulsionParams, PEER_PARAM_NAMES),
+    (Backoff, BACKOFF_PARAM_NAMES),
+    (RelayParams, RELAY_PARAM_NAMES),
 )
 
 
@@ -198,6 +203,20 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
     ParamSpec(name="RPL_MARGIN", unit="m", min_value=0.0, max_value=1000.0, default=50.0,
               description="a found obstacle goes on the leader's chart as land of its sensed "
                           "extent plus this, m"),
+    # -- the leader's route over the radio and the relay (issue 12): Backoff's and RelayParams's
+    ParamSpec(name="RTE_RETRY_S", unit="s", min_value=0.5, max_value=600.0, default=_LAW_DEFAULT["RTE_RETRY_S"],
+              description="the leader pushes its route to a follower again this long after a failed "
+                          "attempt, doubling with each failure in a row, s (vessel clock)"),
+    ParamSpec(name="RTE_RETRY_MAX_S", unit="s", min_value=0.5, max_value=3600.0,
+              default=_LAW_DEFAULT["RTE_RETRY_MAX_S"],
+              description="cap of the route push's backoff, s (>= RTE_RETRY_S)"),
+    ParamSpec(name="RLY_HOPS", unit="count", min_value=0, max_value=8, default=_LAW_DEFAULT["RLY_HOPS"], integer=True,
+              description="relay hops the leader's traffic may make through followers (TUNNEL); 0 = relay off"),
+    ParamSpec(name="RLY_STATE_S", unit="s", min_value=0.1, max_value=60.0, default=_LAW_DEFAULT["RLY_STATE_S"],
+              description="least time between two relayed GLOBAL_POSITION_INT of the leader, s (vessel clock)"),
+    ParamSpec(name="RLY_RATE_BPS", unit="bit/s", min_value=1500.0, max_value=1e6,
+              default=_LAW_DEFAULT["RLY_RATE_BPS"],
+              description="the relay's bandwidth bound (a token bucket of one second), bit/s"),
     # -- timeouts and failsafes --------------------------------------------------------------
     ParamSpec(name="SIM_TIMEOUT_S", unit="s", min_value=0.2, max_value=60.0, default=3.0,
               description="no simulator state for this long (wall clock): neutral controls"),
