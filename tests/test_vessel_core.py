@@ -165,6 +165,10 @@ def test_arm_mode_and_mission_start_are_acknowledged(scenario):
     [job] = out.plan_jobs
     assert "Planning DIRECT route to 1 waypoints" in texts(out)
     out = core.plan_finished(job, route=job.run(), error=None, now=1.5)
+    # the simulator runs: the route takes effect at the next state (the same step in every run)
+    assert out.transmits == []
+    out = core.receive(Link.SIM, hil(1.1), SIM_ADDR, 1.6)
+    assert types(out)[0] == "HIL_ACTUATOR_CONTROLS"
     assert texts(out)[0] == "Route planned: 2 points in 0.7 s"
     # the leader's route goes to the follower over the peer link
     assert [(t.link, t.to, t.message.get_type()) for t in out.transmits if t.link is Link.PEER] == [
@@ -443,3 +447,75 @@ def test_next_timer_is_when_handle_timer_has_work(scenario, steps):
             core.receive(Link.GCS, gcs(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)), GCS_ADDR, now)
         elif event == "mission_count":
             core.receive(Link.GCS, gcs(mavlink.MAVLink_mission_count_message(LEADER, 1, 2, 0)), GCS_ADDR, now)
+
+
+# ------------------------------------------------------------------------------------------------
+# reproducible lockstep: repeats, the plan hold, the vessel's clock
+# ------------------------------------------------------------------------------------------------
+def controls_of(out: CoreOutput) -> list[mavlink.MAVLink_message]:
+    return [t.message for t in out.transmits if t.message.get_type() == "HIL_ACTUATOR_CONTROLS"]
+
+
+def test_a_repeated_state_gets_the_same_answer_and_nothing_else(scenario):
+    core = make(scenario)
+    first = core.receive(Link.SIM, hil(12.5), SIM_ADDR, 0.3)
+    assert any(t.to is To.FLEET for t in first.transmits)
+    again = core.receive(Link.SIM, hil(12.5, xy_m=(-400.0, -400.0)), SIM_ADDR, 0.8)  # the hold's re-sent frame
+    [answer] = again.transmits
+    assert (answer.link, answer.to) == (Link.SIM, To.SIMULATOR)
+    assert answer.message is controls_of(first)[0]
+    assert core.nav.xy_m == pytest.approx((-500.0, -500.0), abs=0.5)  # no pilot step on the repeat
+
+
+def leader_planning(scenario) -> tuple[VesselCore, object]:
+    """A leader with simulator state at t = 10 s that has just been told MISSION_START: its plan job."""
+    core = make(scenario)
+    core.receive(Link.SIM, hil(10.0), SIM_ADDR, 0.1)
+    core.receive(Link.GCS, command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1), GCS_ADDR, 0.1)
+    upload_mission(core, [(-500.0, 500.0)], now=0.1)
+    [job] = core.receive(Link.GCS, command(mavlink.MAV_CMD_MISSION_START), GCS_ADDR, 0.1).plan_jobs
+    return core, job
+
+
+def test_a_state_that_comes_while_planning_is_held_then_answered_by_plan_finished(scenario):
+    from autopilot.mavlink.hil import HIL_ACTUATOR_CONTROLS_FLAG_HOLD, HIL_ACTUATOR_CONTROLS_FLAG_LOCKSTEP
+    from autopilot.vessel.lockstep_answers import HOLD_NOTICE_PERIOD_S
+
+    core, job = leader_planning(scenario)
+    out = core.receive(Link.SIM, hil(10.1), SIM_ADDR, 0.2)
+    [notice] = out.transmits  # the hold notice only: no pilot step, no telemetry, no peer state
+    assert (notice.to, notice.message.time_usec, notice.message.flags) == (
+        To.SIMULATOR, 10_100_000, HIL_ACTUATOR_CONTROLS_FLAG_LOCKSTEP | HIL_ACTUATOR_CONTROLS_FLAG_HOLD)
+    assert core.next_timer() == pytest.approx(0.2 + HOLD_NOTICE_PERIOD_S)
+    # planning takes 4 s of host time (within GCS_TIMEOUT_S): a notice every HOLD_NOTICE_PERIOD_S,
+    # and the simulator, which waits for us, still counts as live
+    notices = [t for now, o in run_timers(core, 4.2) for t in o.transmits
+               if t.message.get_type() == "HIL_ACTUATOR_CONTROLS"]
+    assert len(notices) == pytest.approx(4.0 / HOLD_NOTICE_PERIOD_S, abs=1)
+    assert all(t.message.time_usec == 10_100_000 and t.message.flags & HIL_ACTUATOR_CONTROLS_FLAG_HOLD
+               for t in notices)
+    assert core.failsafes.sim_live(4.2) and not core.failsafes.sim_lost
+    out = core.plan_finished(job, route=job.run(), error=None, now=4.2)
+    first = controls_of(out)[0]
+    assert (first.time_usec, first.flags) == (10_100_000, 0)  # the held state's answer
+    assert "Route planned: 2 points in 4.1 s" in texts(out)
+    assert [t.message.get_type() for t in out.transmits if t.link is Link.PEER] == ["MISSION_COUNT"]
+    assert core.nav.time_s == pytest.approx(10.1) and core.next_timer() > 4.2
+
+
+def test_route_retries_run_on_the_vessels_clock_not_the_hosts(scenario):
+    core, job = leader_planning(scenario)
+    assert core.plan_finished(job, route=job.run(), error=None, now=0.15).transmits == []
+    # the follower never answers; the simulator runs 10x faster than the host's clock
+    counts: list[float] = []
+    for k in range(1, 200):
+        sim_s, host_s = 10.0 + 0.1 * k, 0.1 + 0.01 * k
+        for _, out in run_timers(core, host_s):
+            assert "MISSION_COUNT" not in types(out)  # never from the host's clock
+        out = core.receive(Link.SIM, hil(round(sim_s, 6)), SIM_ADDR, host_s)
+        counts += [sim_s] * types(out).count("MISSION_COUNT")
+    first_try = [10.1 + k * ROUTE_TIMEOUT_S for k in range(ROUTE_RETRIES + 1)]
+    given_up_s = 10.1 + (ROUTE_RETRIES + 1) * ROUTE_TIMEOUT_S
+    second_try = [given_up_s + ROUTE_RETRY_S + k * ROUTE_TIMEOUT_S for k in range(ROUTE_RETRIES + 1)
+                  if given_up_s + ROUTE_RETRY_S + k * ROUTE_TIMEOUT_S < 29.95]
+    assert counts == pytest.approx(first_try + second_try, abs=0.11)

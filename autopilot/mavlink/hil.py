@@ -15,6 +15,16 @@ and takes back ``HIL_ACTUATOR_CONTROLS`` stamped with the same ``time_usec``, wh
 yaw rate positive) and ``controls[THROTTLE_INDEX]`` the throttle in [-1, 1] (+1 full ahead). The
 indices are PX4's actuator group 0 (yaw, throttle).
 
+A *hold notice* (our lockstep's documented extension of the flags) is a HIL_ACTUATOR_CONTROLS
+with the awaited ``time_usec`` and ``flags`` = :data:`HIL_ACTUATOR_CONTROLS_FLAG_LOCKSTEP` |
+:data:`HIL_ACTUATOR_CONTROLS_FLAG_HOLD`: "this state has come; I hold it while I plan (planning
+costs no simulation time), wait for me"; its controls are not to be applied. The vessel repeats
+it every ``HOLD_NOTICE_PERIOD_S`` (host s) until it answers the state.
+
+Everything else a vessel sends on its simulator socket that is not in
+:data:`SIMULATOR_MESSAGES` is for the other vessels: the simulator puts it on the radio
+(``sim.radio``) and delivers it, in a later step's frame datagram, ahead of the frames.
+
 Conversions to MAVLink units happen here and nowhere deeper: SI on both sides.
 """
 
@@ -36,6 +46,12 @@ RUDDER_INDEX = 2
 THROTTLE_INDEX = 3
 SECTOR_COUNT = 72
 SECTOR_INCREMENT_DEG = 5.0
+#: HIL_ACTUATOR_CONTROLS ``flags``: MAVLink's lockstep bit (missing from this pymavlink's dialect)
+HIL_ACTUATOR_CONTROLS_FLAG_LOCKSTEP = 1
+#: ... and our extension: a hold notice (see the module's docstring), not controls to apply
+HIL_ACTUATOR_CONTROLS_FLAG_HOLD = 2
+#: What a vessel sends the simulator for itself; anything else on the HIL port goes on the radio.
+SIMULATOR_MESSAGES = frozenset({"HEARTBEAT", "HIL_ACTUATOR_CONTROLS"})
 #: "nothing in range" on the wire is max_distance + 1 (MAVLink OBSTACLE_DISTANCE)
 UNKNOWN_CM = 65535
 
@@ -113,6 +129,18 @@ def encode_actuators(*, time_usec: int, rudder: float, throttle: float, armed: b
     controls[THROTTLE_INDEX] = -1.0 if throttle < -1.0 else 1.0 if throttle > 1.0 else float(throttle)
     mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     return mavlink.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, 0)
+
+
+def encode_hold_notice(*, time_usec: int, armed: bool) -> mavlink.MAVLink_hil_actuator_controls_message:
+    """The hold notice for the state stamped ``time_usec`` (neutral controls, never applied)."""
+    mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return mavlink.MAVLink_hil_actuator_controls_message(
+        time_usec, [0.0] * 16, mode, HIL_ACTUATOR_CONTROLS_FLAG_LOCKSTEP | HIL_ACTUATOR_CONTROLS_FLAG_HOLD)
+
+
+def is_hold_notice(msg: mavlink.MAVLink_hil_actuator_controls_message) -> bool:
+    """A HIL_ACTUATOR_CONTROLS that is a hold notice, not controls."""
+    return bool(int(msg.flags) & HIL_ACTUATOR_CONTROLS_FLAG_HOLD)
 
 
 def decode_actuators(msg: mavlink.MAVLink_hil_actuator_controls_message) -> tuple[float, float]:

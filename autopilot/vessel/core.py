@@ -31,7 +31,16 @@ What the vessel does, by link:
 
 The vessel's clock (:meth:`VesselCore.vessel_time_s`) is simulation time (HIL ``time_usec``)
 while states come within ``SIM_TIMEOUT_S``, else host time since :meth:`VesselCore.start`;
-telemetry rates and ``time_boot_ms`` use it. Failsafes: :mod:`autopilot.vessel.failsafe`.
+telemetry rates and ``time_boot_ms`` use it, and so do the services on the vessel's clock (the
+route delivery and receiver, :meth:`VesselCore.vessel_clock_services`): while the simulator is
+live they are serviced after each HIL state's pilot step with ``now`` = the state's time (never
+from the host-clock :meth:`VesselCore.handle_timer`, so they act on the same simulation step in
+every run), from :meth:`VesselCore.handle_timer` on host time since start otherwise.
+
+Lockstep and planning (:mod:`autopilot.vessel.lockstep_answers`): a repeated HIL state gets
+the same answer and nothing else; a new one that comes while a :class:`PlanJob` is outstanding
+is held (a hold notice, repeated from :meth:`VesselCore.handle_timer`) and answered by
+:meth:`VesselCore.plan_finished`; a finished plan takes effect at the next HIL state handled. Failsafes: :mod:`autopilot.vessel.failsafe`.
 What the vessel is doing is kept in the store on every change and resumed after a restart
 (:mod:`autopilot.vessel.flight_record`).
 """
@@ -59,6 +68,7 @@ from autopilot.state import NavState, SectorScan
 from autopilot.vessel.commands import COMMAND_MESSAGES, CommandService
 from autopilot.vessel.failsafe import Failsafes
 from autopilot.vessel.flight_record import FlightRecorder
+from autopilot.vessel.lockstep_answers import LockstepAnswers
 from autopilot.vessel.link_signing import SIGNING_MESSAGES, SigningService, VesselSigning
 from autopilot.vessel.missions import MissionService
 from autopilot.vessel.output import CoreOutput, Link, PeerId, To, Transmit
@@ -162,6 +172,7 @@ class VesselCore:
         self._boot_s: float | None = None
         self._next_sim_heartbeat_s: float | None = None
         self._statustext_id = 0
+        self.lockstep = LockstepAnswers(self)
 
     # -- read-only views -------------------------------------------------------------------------
     @property
@@ -173,6 +184,11 @@ class VesselCore:
         if self.nav is not None and self.failsafes.sim_live(now):
             return self.nav.time_s
         return now - (now if self._boot_s is None else self._boot_s)
+
+    def vessel_clock_services(self) -> tuple[Any, ...]:
+        """The services whose timers run on the vessel's clock (each with ``next_timer()`` and
+        ``handle_timer(out, now)``, vessel s; see the module's docstring)."""
+        return tuple(s for s in (self.route_receiver, self.route_delivery) if s is not None)
 
     def home_item(self) -> MissionItemInt:
         lat, lon = self.chart.latlon_of(self.helm.home_xy_m)
@@ -216,14 +232,17 @@ class VesselCore:
         out = CoreOutput()
         if self._boot_s is None:
             return out
+        self.lockstep.handle_timer(out, now)
         self.failsafes.handle_timer(out, now)
         self.ground_stations.expire(now)
         self.missions.handle_timer(out, now)
         self.signing.handle_timer(out, now)
-        for service in (self.route_receiver, self.route_delivery):
-            if service is not None:
-                service.handle_timer(out, now)
         if not self.failsafes.sim_live(now):
+            vessel_s = self.vessel_time_s(now)
+            if self.lockstep.finished:
+                self.lockstep.apply_finished(out, now=now, vessel_s=vessel_s)
+            for service in self.vessel_clock_services():
+                service.handle_timer(out, vessel_s)
             self.telemetry.send_due(out, clock="wall", clock_s=now, time_s=self.vessel_time_s(now), now=now)
         nxt = self._next_sim_heartbeat_s
         if nxt is not None and now >= nxt:
@@ -238,8 +257,12 @@ class VesselCore:
         if self._boot_s is None:
             return None
         times = [self._next_sim_heartbeat_s, self.failsafes.next_timer(), self.ground_stations.next_timer(),
-                 self.missions.next_timer(), self.signing.next_timer()]
-        times += [s.next_timer() for s in (self.route_receiver, self.route_delivery) if s is not None]
+                 self.missions.next_timer(), self.signing.next_timer(), self.lockstep.next_timer()]
+        failsafes = self.failsafes
+        if failsafes.last_state_s is None or failsafes.sim_lost:  # the vessel's clock is the host's since boot
+            times += [t + self._boot_s for s in self.vessel_clock_services() if (t := s.next_timer()) is not None]
+            if self.lockstep.finished:
+                times.append(self._boot_s)
         # wall-clock telemetry: once the simulator is silent, on the schedule (restarted on the switch)
         dead_s = self.failsafes.sim_dead_at_s()
         schedule = self.telemetry.schedule
@@ -248,22 +271,19 @@ class VesselCore:
 
     def plan_finished(self, job: PlanJob, *, route: list[tuple[float, float]] | None,
                       error: BaseException | None, now: float) -> CoreOutput:
-        """A planned route (or the planner's exception; a TimeoutError from the adapter's wait)."""
+        """A planned route (or the planner's exception; a TimeoutError from the adapter's wait).
+        It takes effect at the next HIL state (see the module's docstring): the held one, whose
+        answer this output then carries, or the next to come; with no simulator live, at once."""
         out = CoreOutput()
-        if error is not None:
-            if not isinstance(error, PLANNER_REFUSALS):
-                raise error
-            if not isinstance(error, TimeoutError):
-                out.log(f"planner failed: {error!r}")
-            self.helm.route_failed(job.generation, str(error) or type(error).__name__)
-        elif route is None:
+        if error is not None and not isinstance(error, PLANNER_REFUSALS):
+            raise error
+        if error is None and route is None:
             raise ValueError("plan_finished needs the route or the error")
-        elif self.helm.accept_route(job.generation, route):
-            self.announce(out, mavlink.MAV_SEVERITY_INFO, f"Route planned: {len(route)} points in "
-                                                          f"{now - job.requested_s:.1f} s")
-            if self.route_delivery is not None:
-                self.route_delivery.new_route(out, route, now)
-        self.handle_helm_events(out, self.helm.take_events(), now)
+        held = self.lockstep.plan_finished(out, (job, route, error, now), now)
+        if held is not None:
+            self._on_hil_state(out, held, now)
+        elif self.lockstep.held is None and not self.failsafes.sim_live(now):
+            self.lockstep.apply_finished(out, now=now, vessel_s=self.vessel_time_s(now))
         self.flight.save_if_changed(out)
         return out
 
@@ -299,6 +319,7 @@ class VesselCore:
                           ("Re-planning " if request.purpose == "replan" else "Planning ")
                           + f"{mission.planner.upper()} route to "
                           + ("home" if request.purpose == "home" else f"{len(request.waypoints_xy_m)} waypoints"))
+            self.lockstep.plans_outstanding += 1
             out.plan_jobs.append(PlanJob(generation=request.generation, request=request,
                                          chart=self.pilot.planning_chart, method=mission.planner,
                                          safety_distance_m=mission.safety_distance_m, requested_s=now))
@@ -326,23 +347,36 @@ class VesselCore:
 
     def _on_hil_state(self, out: CoreOutput, msg: mavlink.MAVLink_message, now: float) -> None:
         time_usec = int(msg.time_usec)
+        if self.lockstep.repeat_or_hold(out, msg, now):
+            return
         nav = decode_hil_state(msg, self.chart.geo)
         if not all(map(math.isfinite, (nav.time_s, *nav.xy_m, nav.heading_rad, *nav.vel_xy_mps,
                                        nav.yaw_rate_radps, nav.water_speed_mps))):
             self.invalid_states += 1
-            out.send(Link.SIM, encode_actuators(time_usec=time_usec, rudder=0.0, throttle=0.0, armed=self.helm.armed),
-                     To.SIMULATOR)
+            controls = encode_actuators(time_usec=time_usec, rudder=0.0, throttle=0.0, armed=self.helm.armed)
+            self.lockstep.answered(time_usec, controls)
+            out.send(Link.SIM, controls, To.SIMULATOR)
             return
         self.nav = nav
+        planned = CoreOutput()  # the finished plans take effect before this step; their messages follow the answer
+        if self.lockstep.finished:
+            self.lockstep.apply_finished(planned, now=now, vessel_s=nav.time_s)
         step = self.pilot.step(nav, self.scan)
         self.throttle = step.throttle
-        out.send(Link.SIM, encode_actuators(time_usec=time_usec, rudder=step.rudder, throttle=step.throttle,
-                                            armed=self.helm.armed), To.SIMULATOR)
+        controls = encode_actuators(time_usec=time_usec, rudder=step.rudder, throttle=step.throttle,
+                                    armed=self.helm.armed)
+        self.lockstep.answered(time_usec, controls)
+        out.send(Link.SIM, controls, To.SIMULATOR)
+        out.extend(planned)
         self.failsafes.state_received(out, time_usec=time_usec, now=now)
         self.handle_helm_events(out, step.events, now)
         self.flight.resume_if_due(out, now)
         self.telemetry.send_due(out, clock="sim", clock_s=nav.time_s, time_s=nav.time_s, now=now)
         self.telemetry.send_peer_state(out, nav)
+        for service in self.vessel_clock_services():  # on the vessel's clock: this state's time
+            due_s = service.next_timer()
+            if due_s is not None and due_s <= nav.time_s:
+                service.handle_timer(out, nav.time_s)
 
     def _on_gcs(self, out: CoreOutput, msg: mavlink.MAVLink_message, addr: Address, now: float) -> None:
         self.ground_stations.heard(addr, now)
@@ -369,9 +403,9 @@ class VesselCore:
         mtype = msg.get_type()
         if mtype in PROTOCOL_MESSAGES:
             if self.route_receiver is not None:
-                self.route_receiver.handle(out, msg, addr, now)
+                self.route_receiver.handle(out, msg, addr, self.vessel_time_s(now))
             elif self.route_delivery is not None:
-                self.route_delivery.receive(out, msg, src, now)
+                self.route_delivery.receive(out, msg, src, self.vessel_time_s(now))
             return
         if mtype != "GLOBAL_POSITION_INT":
             return

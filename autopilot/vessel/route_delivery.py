@@ -7,7 +7,8 @@ follower is to get, each with its own upload machine
 protocol's timeout :data:`ROUTE_TIMEOUT_S` and :data:`ROUTE_RETRIES`. A route that comes while a
 follower's upload runs is uploaded to it when that one ends. A follower that never answers is
 tried again :data:`ROUTE_RETRY_S` after the failed attempt (sooner if a newer route comes); a
-refusal waits for the next route. Each failure is a log line; the first failure of each version
+refusal waits for the next route. Every ``now`` here is the vessel's clock (simulation time
+while the simulator runs), so the retries fall on the same simulation steps in every run. Each failure is a log line; the first failure of each version
 for each follower also a STATUSTEXT warning.
 
 **Follower** (:class:`RouteReceiver`): a mission server on the peer link that takes a route
@@ -33,10 +34,11 @@ from autopilot.vessel.output import CoreOutput, Link, PeerId
 if TYPE_CHECKING:
     from autopilot.vessel.core import VesselCore
 
-#: The route upload to one follower: the mission protocol's timeout (host s) and retries ...
+#: The route upload to one follower: the mission protocol's timeout (vessel s: simulation time
+#: while the simulator runs, see :meth:`autopilot.vessel.core.VesselCore.vessel_clock_services`) and retries ...
 ROUTE_TIMEOUT_S = 1.5
 ROUTE_RETRIES = 5
-#: ... then another try this long after a failed one (host s).
+#: ... then another try this long after a failed one (vessel s).
 ROUTE_RETRY_S = 5.0
 
 
