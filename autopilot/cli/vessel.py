@@ -27,6 +27,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="the launcher's fleet identity (1-16 hex digits), reported in AUTOPILOT_VERSION's uid")
     p.add_argument("--fresh", action="store_true",
                    help="a new flight: do not resume the flight record of the state directory (mode, armed, item)")
+    p.add_argument("--peer-link", choices=("sim", "udp"), default="sim",
+                   help="where messages to the other vessels go: 'sim', the simulator's radio on the simulator "
+                        "link (default), or 'udp', straight to their peer ports")
     add_signing_option(p)
     p.set_defaults(handler=main)
 
@@ -58,7 +61,8 @@ def main(args: argparse.Namespace) -> int:
     ports = FleetPorts(port_base=args.port_base)
     state_dir = args.state_dir or default_state_dir(scenario, sysid=args.sysid, port_base=args.port_base)
     options = VesselOptions(scenario=scenario, sysid=args.sysid, ports=ports, state_dir=state_dir,
-                            tlog_path=args.tlog, fleet_id=fleet_id, resume=not args.fresh, signing_key=key)
+                            tlog_path=args.tlog, fleet_id=fleet_id, resume=not args.fresh, signing_key=key,
+                            peer_link=args.peer_link)
     try:
         return asyncio.run(run_vessel(options))
     except OSError as exc:

@@ -5,12 +5,21 @@ what the core must not touch: three :class:`~autopilot.mavlink.link.MavEndpoint`
 tlog, the clock (``time.monotonic()`` as ``now``), the planner's worker thread, signals and the
 task group.
 
-- **simulator link** (ephemeral port -> ``ports.sim_hil``): To.SIMULATOR.
+- **simulator link** (ephemeral port -> ``ports.sim_hil``): To.SIMULATOR, and with
+  ``peer_link="sim"`` (the default) every ``Link.PEER`` transmit too (To.FLEET and PeerId
+  alike, one transmission each: the simulator's radio is a broadcast medium and a PeerId
+  message is addressed by its own target_system). Everything one core output sends on this
+  socket goes in ONE datagram, in order (:meth:`MavEndpoint.send_together`), so the lockstep
+  answer and what was sent with it reach the simulator together, stamped with one step. A
+  message that arrives here from a sysid other than the simulator's (the radio's deliveries,
+  ahead of each step's frames) goes to the core as ``Link.PEER`` (its address: the simulator's).
 - **ground-station link** (bound to ``ports.vessel_gcs(sysid)``, recorded in the tlog):
   replies to the address they answer; To.GROUND_STATIONS to ``ports.gcs_output`` and every
   address heard lately (the core's list), each message encoded once.
-- **peer link** (bound to ``ports.vessel_peer(sysid)``): To.FLEET to every other vessel's peer
-  port (encoded once), PeerId(s) to ``ports.vessel_peer(s)``.
+- **peer link** (bound to ``ports.vessel_peer(sysid)``): what arrives here is ``Link.PEER``
+  (tests, a wired link); with ``peer_link="udp"`` Link.PEER also goes out here, as before the
+  radio: To.FLEET to every other vessel's peer port (encoded once), PeerId(s) to
+  ``ports.vessel_peer(s)``, replies to the address they answer.
 
 The named loops of the task group: ``receive`` (the endpoints' lifetime; their callbacks hand
 each message to the core and send what it returns at once, so the lockstep answer leaves in
@@ -38,6 +47,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.mavlink.hil import SIM_SYSID
 from autopilot.mavlink.link import Address, MavEndpoint, TlogWriter
 from autopilot.mavlink.signing import SigningSetup, signing_timestamp
 from autopilot.ports import FleetPorts
@@ -57,6 +67,8 @@ TIMER_MAX_SLEEP_S = 0.1
 TLOG_FLUSH_S = 1.0
 EXIT_OK = 0
 EXIT_BUG = 1
+#: Where Link.PEER goes: the simulator's radio (on the simulator socket) or the peer ports over UDP.
+PEER_LINKS = ("sim", "udp")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -70,6 +82,12 @@ class VesselOptions:
     resume: bool = True  # resume the state directory's flight record (False: a new flight)
     #: the fleet's signing key (SHA-256 of its passphrase); None: the stored one, if any
     signing_key: bytes | None = field(default=None, repr=False)
+    #: where Link.PEER goes (:data:`PEER_LINKS`): "sim", the simulator's radio; "udp", the peer ports
+    peer_link: str = "sim"
+
+    def __post_init__(self) -> None:
+        if self.peer_link not in PEER_LINKS:
+            raise ValueError(f"peer_link must be one of {', '.join(PEER_LINKS)}, got {self.peer_link!r}")
 
 
 def default_state_dir(scenario: Scenario, *, sysid: int, port_base: int) -> Path:
@@ -223,7 +241,8 @@ class VesselProcess:
     # The links: messages in, the core's output out
     # ==========================================================================================
     def _on_sim_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
-        self._receive(Link.SIM, msg, addr)
+        # the radio's deliveries come on the simulator socket, from the other vessels' sysids
+        self._receive(Link.SIM if msg.get_srcSystem() == SIM_SYSID else Link.PEER, msg, addr)
 
     def _on_gcs_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
         self._receive(Link.GCS, msg, addr)
@@ -238,16 +257,19 @@ class VesselProcess:
         self._dispatch(self.core.receive(link, msg, addr, time.monotonic()))
 
     def _dispatch(self, out: CoreOutput) -> None:
-        """Send the core's transmits in order, log its lines, queue its plan jobs."""
+        """Send the core's transmits in order (what goes on the simulator socket in one
+        datagram), log its lines, queue its plan jobs."""
         sim, gcs, peer = self._sim, self._gcs, self._peer
         assert sim is not None and gcs is not None and peer is not None
         if out.signing is not None:
             for link, ep in ((Link.SIM, sim), (Link.GCS, gcs), (Link.PEER, peer)):
                 ep.set_signing(_setup(out.signing, link))
+        on_sim: list[mavlink.MAVLink_message] = []
+        peer_on_sim = self.options.peer_link == "sim"
         for t in out.transmits:
             to = t.to
-            if to is To.SIMULATOR:
-                sim.send(t.message)
+            if to is To.SIMULATOR or (peer_on_sim and t.link is Link.PEER):
+                on_sim.append(t.message)
             elif to is To.GROUND_STATIONS:
                 gcs.send_to_all(t.message, self.core.ground_stations.addresses)
             elif to is To.FLEET:
@@ -256,6 +278,8 @@ class VesselProcess:
                 peer.send(t.message, (self.ports.host, self.ports.vessel_peer(to.sysid)))
             else:
                 (sim if t.link is Link.SIM else gcs if t.link is Link.GCS else peer).send(t.message, to)
+        if on_sim:
+            sim.send_together(on_sim)
         if out.log_lines:
             for line in out.log_lines:
                 print(f"vessel {self.sysid}: {line}", file=sys.stderr, flush=True)
