@@ -15,13 +15,15 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Protocol
 
 from autopilot.navigation.chart import Chart, ChartError
 from autopilot.geo import GeoOrigin
 from autopilot import scenario_limits as lim
+from autopilot.scenario_table import ScenarioError, Table as _Table
+from autopilot.scenario_table import as_number as _as_number, as_point as _as_point, type_name as _type_name
 from autopilot.units import KNOT_MPS
 
 #: Margin of water around everything named in a scenario with no chart file, metres.
@@ -39,16 +41,6 @@ class ParamValues(Protocol):
     ranges, defaults, checks) is the vessel's: :class:`autopilot.vessel.params.Params`."""
 
     def __getitem__(self, name: str) -> float: ...
-
-
-class ScenarioError(ValueError):
-    """A scenario that cannot be used; ``str()`` is one line: ``FILE: KEY: problem``."""
-
-    def __init__(self, path: Path | str, key: str, problem: str) -> None:
-        self.path = Path(path)
-        self.key = key
-        self.problem = problem
-        super().__init__(f"{path}: {key}: {problem}" if key else f"{path}: {problem}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -118,6 +110,37 @@ class SimConfig:
     seed: int = 0
 
 
+@dataclass(frozen=True, kw_only=True)
+class RadioSpec:
+    """The vessels' radio, the ``[radio]`` table (README "The radio"; the model and its equations:
+    :class:`sim.radio.Radio`). A frame sent at t reaches every other vessel within ``range_m``
+    (m) at t + airtime + ``latency_s`` + U(0, ``jitter_s``) (s), unless lost: at random with
+    probability ``loss`` (0..1), or all of it during a burst of a directed pair (Gilbert-Elliott:
+    bursts of mean ``burst_mean_s``, s, 0 = none, one every ``burst_interval_s`` s on average).
+    Each vessel sends ``bandwidth_bps`` (bits/s; airtime 8 * bytes / bandwidth) from a queue of
+    ``queue_bytes`` (None: one second of bandwidth) that drops its oldest frame when full.
+    ``seed`` seeds every random draw. Absent table (``Scenario.radio`` None): the ideal link."""
+
+    range_m: float = math.inf
+    loss: float = 0.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    burst_mean_s: float = 0.0
+    burst_interval_s: float = 30.0
+    bandwidth_bps: float = math.inf
+    queue_bytes: int | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if (problem := lim.radio_problem(**{f.name: getattr(self, f.name) for f in fields(self)})) is not None:
+            raise ValueError(f"RadioSpec.{problem[0]}: {problem[1]}")
+
+    @property
+    def queue_capacity_bytes(self) -> float:
+        """The transmit queue's capacity, bytes: ``queue_bytes``, or one second of bandwidth."""
+        return self.bandwidth_bps / 8.0 if self.queue_bytes is None else float(self.queue_bytes)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Scenario:
     name: str
@@ -132,6 +155,8 @@ class Scenario:
     sim: SimConfig
     #: parameter overrides by MAVLink name, applied to every vessel (checked by autopilot.vessel.params)
     params: Mapping[str, float]
+    #: the vessels' radio (the [radio] table); None: the ideal link (every frame, at once)
+    radio: RadioSpec | None = None
 
     @property
     def leader(self) -> VesselConfig:
@@ -151,107 +176,6 @@ class Scenario:
 # ------------------------------------------------------------------------------------------------
 # Reading, with one-line errors
 # ------------------------------------------------------------------------------------------------
-_MISSING = object()
-
-
-class _Table:
-    """A TOML table being read: typed getters, and a check that nothing unknown is left."""
-
-    def __init__(self, path: Path, key: str, data: Any) -> None:
-        if not isinstance(data, dict):
-            raise ScenarioError(path, key, f"must be a table, got {_type_name(data)}")
-        self.path, self.key, self.data = path, key, data
-        self.seen: set[str] = set()
-
-    def _name(self, k: str) -> str:
-        return f"{self.key}.{k}" if self.key else k
-
-    def error(self, k: str, problem: str) -> ScenarioError:
-        return ScenarioError(self.path, self._name(k), problem)
-
-    def raw(self, k: str, default: Any = _MISSING) -> Any:
-        self.seen.add(k)
-        if k not in self.data:
-            if default is _MISSING:
-                raise self.error(k, "is required")
-            return default
-        return self.data[k]
-
-    def number(
-        self,
-        k: str,
-        default: Any = _MISSING,
-        *,
-        lo: float | None = None,
-        hi: float | None = None,
-        lo_open: bool = False,
-    ) -> Any:
-        value = self.raw(k, default)
-        if value is default and default is not _MISSING:
-            return value
-        return _as_number(self.error, k, value, lo=lo, hi=hi, lo_open=lo_open)
-
-    def integer(self, k: str, default: Any = _MISSING, *, lo: int | None = None, hi: int | None = None) -> Any:
-        value = self.raw(k, default)
-        if value is default and default is not _MISSING:
-            return value
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(k, f"must be an integer, got {_type_name(value)}")
-        if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise self.error(k, f"must be in [{lo}, {hi}], got {value}")
-        return value
-
-    def string(self, k: str, default: Any = _MISSING, *, choices: tuple[str, ...] | None = None) -> Any:
-        value = self.raw(k, default)
-        if value is default and default is not _MISSING:
-            return value
-        if not isinstance(value, str):
-            raise self.error(k, f"must be a string, got {_type_name(value)}")
-        if choices is not None and value not in choices:
-            raise self.error(k, f"must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
-        return value
-
-    def point(self, k: str, default: Any = _MISSING, *, bound: float = lim.MAX_COORD_M) -> Any:
-        value = self.raw(k, default)
-        if value is default and default is not _MISSING:
-            return value
-        return _as_point(self.error, k, value, bound=bound)
-
-    def table(self, k: str, *, required: bool = False) -> "_Table":
-        value = self.raw(k, _MISSING if required else {})
-        return _Table(self.path, self._name(k), value)
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.seen)
-        if unknown:
-            known = ", ".join(sorted(self.seen)) or "none"
-            raise self.error(unknown[0], f"unknown key (known keys here: {known})")
-
-
-def _type_name(value: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
-
-
-def _as_number(error, k, value, *, lo=None, hi=None, lo_open=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise error(k, f"must be a number, got {_type_name(value)}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise error(k, f"must be finite, got {value}")
-    if lo is not None and (value < lo or (lo_open and value == lo)):
-        raise error(k, f"must be {'>' if lo_open else '>='} {lo:g}, got {value:g}")
-    if hi is not None and value > hi:
-        raise error(k, f"must be <= {hi:g}, got {value:g}")
-    return value
-
-
-def _as_point(error, k, value, *, bound: float = lim.MAX_COORD_M) -> tuple[float, float]:
-    if not isinstance(value, list) or len(value) != 2:
-        raise error(k, f"must be an array of two numbers [x_east_m, y_north_m], got {value!r}"[:200])
-    return (_as_number(error, k, value[0], lo=-bound, hi=bound), _as_number(error, k, value[1], lo=-bound, hi=bound))
-
-
 def _sysid_key(table: _Table, k: str) -> int:
     try:
         sysid = int(k)
@@ -301,14 +225,32 @@ def parse_scenario(data: dict[str, Any], *, path: Path) -> Scenario:
     params_t = top.table("params")
     params = {k: params_t.number(k) for k in list(params_t.data)}
     params_t.finish()
+    radio = _read_radio(top.table("radio")) if "radio" in data else None
     top.finish()
 
     chart = _load_chart(world, path, vessels, mission, obstacles, range_m=sensing.range_m)
     _check_on_water(path, chart, vessels, mission, obstacles)
     return Scenario(
         name=name, path=path, world=world, chart=chart, obstacles=obstacles, sensing=sensing,
-        formation=formation, vessels=vessels, mission=mission, sim=sim, params=params,
+        formation=formation, vessels=vessels, mission=mission, sim=sim, params=params, radio=radio,
     )
+
+
+def _read_radio(t: _Table) -> RadioSpec:
+    hi = {"range_m": lim.MAX_RADIO_RANGE_M, "latency_s": lim.MAX_RADIO_DELAY_S, "jitter_s": lim.MAX_RADIO_DELAY_S,
+          "burst_mean_s": lim.MAX_RADIO_BURST_S, "burst_interval_s": lim.MAX_RADIO_BURST_S,
+          "bandwidth_bps": lim.MAX_RADIO_BANDWIDTH_BPS}
+    positive = ("range_m", "burst_interval_s", "bandwidth_bps")
+    values: dict[str, Any] = {k: t.number(k, None, lo=0.0, lo_open=k in positive, hi=hi[k]) for k in hi}
+    values["loss"] = t.number("loss", None, lo=0.0, hi=1.0)
+    values["queue_bytes"] = t.integer("queue_bytes", None, lo=0, hi=lim.MAX_RADIO_QUEUE_BYTES)
+    values["seed"] = t.integer("seed", None, lo=0, hi=lim.MAX_SEED)
+    t.finish()
+    spec = {k: v for k, v in values.items() if v is not None}
+    defaults = {f.name: f.default for f in fields(RadioSpec)}
+    if (problem := lim.radio_problem(**{**defaults, **spec})) is not None:
+        raise t.error(*problem)
+    return RadioSpec(**spec)
 
 
 def _read_world(t: _Table, path: Path) -> WorldConfig:

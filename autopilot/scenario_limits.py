@@ -13,6 +13,8 @@ keys name them.
 
 from __future__ import annotations
 
+import math
+
 #: Largest |x| or |y| of any point (starts, waypoints, obstacles, the chart's origin), m: the
 #: local tangent plane is not meant for more.
 MAX_COORD_M = 500_000.0
@@ -61,4 +63,45 @@ def grid_problem(*, nx: int, ny: int, cell_m: float, range_m: float) -> str | No
     padded = (nx + 2 * pad) * (ny + 2 * pad)
     if padded > 2 * MAX_CHART_CELLS:
         return f"the sensor's padded chart would be {padded:.3g} cells, at most {2 * MAX_CHART_CELLS:.3g}"
+    return None
+
+
+#: The radio (the [radio] table, :class:`autopilot.scenario.RadioSpec`): its range, m (absent:
+#: unlimited); latency and jitter, s; burst duration and interval, s; bandwidth, bits/s (absent:
+#: unlimited); transmit queue, bytes; loss, a probability below 1.
+MAX_RADIO_RANGE_M = 1_000_000.0
+MAX_RADIO_DELAY_S = 60.0
+MAX_RADIO_BURST_S = 86_400.0
+MAX_RADIO_BANDWIDTH_BPS = 1e9
+MAX_RADIO_QUEUE_BYTES = 2**31 - 1
+
+
+def radio_problem(*, range_m: float, loss: float, latency_s: float, jitter_s: float, burst_mean_s: float,
+                  burst_interval_s: float, bandwidth_bps: float, queue_bytes: int | None,
+                  seed: int) -> tuple[str, str] | None:
+    """None if the radio's settings are in their ranges and go together, else (key, problem)."""
+    def within(v: float, hi: float, *, positive: bool = False, unlimited: bool = False) -> bool:
+        return (unlimited and v == math.inf) or ((v > 0 if positive else v >= 0) and v <= hi)
+
+    checks = (
+        ("range_m", within(range_m, MAX_RADIO_RANGE_M, positive=True, unlimited=True),
+         f"must be > 0 and at most {MAX_RADIO_RANGE_M:g} m (absent: unlimited)", range_m),
+        ("loss", 0.0 <= loss < 1.0, "must be in [0, 1): a probability, 1 would lose everything", loss),
+        ("latency_s", within(latency_s, MAX_RADIO_DELAY_S), f"must be in [0, {MAX_RADIO_DELAY_S:g}] s", latency_s),
+        ("jitter_s", within(jitter_s, MAX_RADIO_DELAY_S), f"must be in [0, {MAX_RADIO_DELAY_S:g}] s", jitter_s),
+        ("burst_mean_s", within(burst_mean_s, MAX_RADIO_BURST_S), f"must be in [0, {MAX_RADIO_BURST_S:g}] s",
+         burst_mean_s),
+        ("burst_interval_s", within(burst_interval_s, MAX_RADIO_BURST_S, positive=True),
+         f"must be > 0 and at most {MAX_RADIO_BURST_S:g} s", burst_interval_s),
+        ("bandwidth_bps", within(bandwidth_bps, MAX_RADIO_BANDWIDTH_BPS, positive=True, unlimited=True),
+         f"must be > 0 and at most {MAX_RADIO_BANDWIDTH_BPS:g} bits/s (absent: unlimited)", bandwidth_bps),
+        ("queue_bytes", queue_bytes is None or 0 <= queue_bytes <= MAX_RADIO_QUEUE_BYTES,
+         f"must be in [0, {MAX_RADIO_QUEUE_BYTES}] bytes", queue_bytes),
+        ("queue_bytes", queue_bytes is None or bandwidth_bps < math.inf,
+         "needs bandwidth_bps: with unlimited bandwidth nothing ever waits in the queue", queue_bytes),
+        ("seed", 0 <= seed <= MAX_SEED, f"must be in [0, {MAX_SEED}]", seed),
+    )
+    for key, ok, problem, value in checks:
+        if not ok:
+            return key, f"{problem}, got {value:g}" if isinstance(value, float) else f"{problem}, got {value}"
     return None

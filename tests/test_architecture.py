@@ -25,8 +25,8 @@ AUTOPILOT = ROOT / "autopilot"
 SIM = ROOT / "sim"
 
 #: The layers of ``autopilot``, bottom to top: a module may import its own layer and those before it.
-LAYERS = ("units", "geo", "state", "scenario_limits", "scenario", "ports", "mavlink", "navigation", "formation", "vessel",
-          "ground", "cli")
+LAYERS = ("units", "geo", "state", "scenario_limits", "scenario_table", "scenario", "ports", "mavlink", "navigation",
+          "formation", "vessel", "ground", "cli")
 #: ``autopilot/__init__.py`` (the version, no imports) is a foundation; ``python -m autopilot`` is the CLI.
 TOP_LEVEL = {"autopilot": "units", "autopilot.__main__": "cli"}
 

@@ -195,3 +195,51 @@ def test_chart_that_is_not_an_image(write_scenario, tmp_path):
 def test_start_or_waypoint_on_land_or_off_chart(write_scenario, island_chart, overrides, key, words):
     err = _one_line_error(write_scenario, **{**CHARTED, **overrides})
     assert err.key == key and words in str(err)
+
+
+# ------------------------------------------------------------------------------------------------
+# The [radio] table (issue 12)
+# ------------------------------------------------------------------------------------------------
+def test_no_radio_table_is_the_ideal_link(write_scenario):
+    assert load_text(write_scenario).radio is None
+
+
+def test_radio_table_is_typed_with_defaults(write_scenario):
+    from autopilot.scenario import RadioSpec
+
+    s = load_text(write_scenario, mission_extra="[radio]\nloss = 0.3\nlatency_s = 0.5\njitter_s = 0.2\n"
+                                                "burst_mean_s = 2.0\nrange_m = 5000.0\nseed = 7")
+    assert s.radio == RadioSpec(loss=0.3, latency_s=0.5, jitter_s=0.2, burst_mean_s=2.0, range_m=5000.0, seed=7)
+    assert s.radio.burst_interval_s == 30.0 and s.radio.bandwidth_bps == math.inf and s.radio.queue_bytes is None
+    empty = load_text(write_scenario, mission_extra="[radio]").radio
+    assert empty == RadioSpec() and empty.range_m == math.inf
+    bw = load_text(write_scenario, mission_extra="[radio]\nbandwidth_bps = 9600").radio
+    assert bw.queue_capacity_bytes == 1200.0  # one second of bandwidth
+
+
+@pytest.mark.parametrize("radio, key, words", [
+    ("los = 0.1", "radio.los", "unknown key"),
+    ("loss = 1.0", "radio.loss", "[0, 1)"),
+    ("loss = -0.1", "radio.loss", "must be >= 0"),
+    ('latency_s = "slow"', "radio.latency_s", "must be a number"),
+    ("range_m = 0.0", "radio.range_m", "must be > 0"),
+    ("jitter_s = 100.0", "radio.jitter_s", "must be <= 60"),
+    ("burst_interval_s = 0.0", "radio.burst_interval_s", "must be > 0"),
+    ("bandwidth_bps = 0", "radio.bandwidth_bps", "must be > 0"),
+    ("queue_bytes = 100", "radio.queue_bytes", "needs bandwidth_bps"),
+    ("queue_bytes = 1.5\nbandwidth_bps = 9600", "radio.queue_bytes", "must be an integer"),
+    ("seed = -1", "radio.seed", "must be in"),
+])
+def test_each_radio_mistake_is_one_line_naming_the_key(write_scenario, radio, key, words):
+    err = _one_line_error(write_scenario, mission_extra=f"[radio]\n{radio}")
+    assert err.key == key, err
+    assert words in str(err)
+
+
+def test_radio_spec_rejects_bad_values_when_built():
+    from autopilot.scenario import RadioSpec
+
+    with pytest.raises(ValueError, match="RadioSpec.loss"):
+        RadioSpec(loss=1.0)
+    with pytest.raises(ValueError, match="RadioSpec.queue_bytes: needs bandwidth_bps"):
+        RadioSpec(queue_bytes=10)
