@@ -315,6 +315,9 @@ def test_vessel_3_beyond_the_leaders_range_gets_its_state_and_route_through_2(tm
     now = 3.0
     while now < 20.0 and cores[1].route_delivery.delivered(3) != 1:
         now += 0.1
+        # the leader's simulator steps on (its route services run on its states' time)
+        radio.deliver(1, cores[1].receive(Link.SIM, hil(10.0 + now, (-500.0, -500.0)), ("127.0.0.1", 14500), now),
+                      now)
         for s, core in cores.items():
             if (t := core.next_timer()) is not None and t <= now:
                 radio.deliver(s, core.handle_timer(now), now)

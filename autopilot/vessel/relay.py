@@ -35,14 +35,19 @@ from collections import OrderedDict
 from collections.abc import Hashable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.mission_server import PROTOCOL_MESSAGES
 from autopilot.mavlink.signing import SigningMAVLink, SigningSetup, apply_signing
 from autopilot.mavlink.tunnel import (MAX_RELAYED_FRAME_BYTES, RELAY_SEQ_MODULUS, RelayedFrame, RelayFormatError,
-                                      decode_relayed_frame, relay_tunnel, relayed_frame_of)
+                                      decode_relayed_frame, is_relay_tunnel, relay_tunnel, relayed_frame_of)
+from autopilot.scenario import Scenario
 from autopilot.vessel.output import CoreOutput, Link, To
+
+if TYPE_CHECKING:
+    from autopilot.vessel.params import Params
 
 #: The leader's route announcement: NAMED_VALUE_INT with this name, value = the route version.
 ROUTE_VERSION_NAME = "ROUTE"
@@ -145,6 +150,23 @@ class Relay:
         self._state_at_s: dict[int, float] = {}
         self._tokens_bits = params.rate_bps * BUCKET_S
         self._bucket_s: float | None = None
+
+    @classmethod
+    def for_vessel(cls, scenario: Scenario, *, sysid: int, relays: bool) -> "Relay":
+        """Vessel ``sysid``'s relay in ``scenario``'s fleet."""
+        return cls(sysid=sysid, leader=scenario.leader.sysid, fleet=frozenset(v.sysid for v in scenario.vessels),
+                   relays=relays)
+
+    def take(self, out: CoreOutput, msg: mavlink.MAVLink_message, now: float, *, params: "Params",
+             key: bytes | None) -> mavlink.MAVLink_message | None:
+        """A peer's frame as the core takes it: a relay TUNNEL unwrapped (:meth:`unwrap`), any
+        other frame checked by :meth:`heard`; the message to handle as heard from its origin, or
+        None (a duplicate, refused, this vessel's own). ``params``: the parameters in force,
+        ``key``: the fleet's signing key (:meth:`update`)."""
+        self.update(params=params, values=params.values, key=key)
+        if is_relay_tunnel(msg):
+            return self.unwrap(out, msg, now)
+        return None if self.heard(out, msg, now) else msg
 
     # -- settings ------------------------------------------------------------------------------
     def update(self, *, params: object, values: Mapping[str, float], key: bytes | None) -> None:

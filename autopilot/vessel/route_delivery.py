@@ -15,7 +15,9 @@ acknowledged the current version (a newer route starts at once); a refusal waits
 follower's request or the next route. A follower's MISSION_REQUEST_LIST to the leader (re)starts
 its transfer at once unless one runs (the flow after MISSION_COUNT is the same as a download's:
 the follower asks for each item and acknowledges). Each failure is a log line; the first
-failure of each version for each follower also a STATUSTEXT warning.
+failure of each version for each follower also a STATUSTEXT warning. Every ``now`` here is the
+vessel's clock (simulation time while the simulator runs), so the retries fall on the same
+simulation steps in every run.
 
 **Follower** (:class:`RouteReceiver`): a mission server on the peer link that takes a route
 only from the leader's sysid (anyone else gets MAV_MISSION_DENIED) and gives it to the
@@ -49,8 +51,9 @@ from autopilot.vessel.relay import ROUTE_VERSION_NAME
 if TYPE_CHECKING:
     from autopilot.vessel.core import VesselCore
 
-#: The route upload to one follower: the mission protocol's timeout (s) and retries; then the
-#: next push after the backoff (parameters RTE_RETRY_S, RTE_RETRY_MAX_S).
+#: The route upload to one follower: the mission protocol's timeout (vessel s: simulation time
+#: while the simulator runs, see :meth:`autopilot.vessel.core.VesselCore.vessel_clock_services`) and
+#: retries; then the next push after the backoff (parameters RTE_RETRY_S, RTE_RETRY_MAX_S).
 ROUTE_TIMEOUT_S = 1.5
 ROUTE_RETRIES = 5
 #: The leader announces its route version this often (s of the service's clock).
