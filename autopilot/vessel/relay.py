@@ -150,6 +150,7 @@ class Relay:
         self._state_at_s: dict[int, float] = {}
         self._tokens_bits = params.rate_bps * BUCKET_S
         self._bucket_s: float | None = None
+        self._leader_relayed = False  # (the first relayed frame of the leader's is a log line)
 
     @classmethod
     def for_vessel(cls, scenario: Scenario, *, sysid: int, relays: bool) -> "Relay":
@@ -224,6 +225,10 @@ class Relay:
         src = msg.get_srcSystem()
         if src == self.sysid:
             return None  # our own frame, relayed back
+        if src == self.leader and not self._leader_relayed:
+            self._leader_relayed = True
+            out.log(f"relay: the leader's traffic heard through {tunnel.get_srcSystem()} "
+                    f"(relayed first by {relayed.relay_origin})")
         kind = self._kind(msg, src)
         if (relayed.hops_left >= 1 and self.relays and self.params.hops >= 1 and kind is not None
                 and self._wanted(msg, src, kind, now)):
