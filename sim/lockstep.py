@@ -13,16 +13,25 @@ its link there and it rejoins.
 Start: the simulator holds at t = 0, re-sending the initial frames about every
 ``hold_resend_s`` (wall) to the vessels it knows, until every vessel of the scenario has sent a
 HEARTBEAT or ``start_timeout_s`` passes (then it starts with those it has; the others join when
-they first send anything).
+they first send anything); with ``hold_until_released`` (``--hold``) it holds on until a ground
+station releases it (:mod:`sim.lockstep_hold`), so the mission starts at t = 0 in every run.
+
+The radio (:class:`sim.radio.Radio`, the ``[radio]`` table; without it the ideal link): what a
+vessel sends here that is not in :data:`autopilot.mavlink.hil.SIMULATOR_MESSAGES` goes on the air
+as its frame's bytes (its signature and all), stamped with the world's time (the step whose
+replies are awaited); a step's deliveries go at the head of the vessel's frame datagram.
 
 Each step k, at t_k = k * step_s:
 
-1. send each vessel with a known address OBSTACLE_DISTANCE at t_k, then HIL_STATE_QUATERNION at
-   t_k, encoded with :mod:`autopilot.mavlink.hil`, both in one datagram (one system call and one wake-up
-   per vessel) and in that order, so an autopilot that answers the state already holds the scan
-   of the same instant;
+1. run the radio to t_k (``radio.step``), then send each vessel with a known address its radio
+   deliveries, OBSTACLE_DISTANCE at t_k, then HIL_STATE_QUATERNION at t_k, encoded with
+   :mod:`autopilot.mavlink.hil`, all in one datagram (one system call and one wake-up per vessel)
+   and in that order, so an autopilot that answers the state already holds the scan of the same
+   instant and what the others said before it;
 2. wait until every *live* vessel has answered with HIL_ACTUATOR_CONTROLS whose ``time_usec`` is
-   ``time_usec_of(t_k)``, at most ``reply_timeout_s`` of wall time. A vessel that misses keeps
+   ``time_usec_of(t_k)``, at most ``reply_timeout_s`` of wall time (a vessel that sends hold
+   notices for t_k while it plans is waited for as long as they keep coming, at most
+   ``hold_max_s``: :mod:`sim.lockstep_hold`; their controls are not applied). A vessel that misses keeps
    its last controls and is counted late (a stderr line and a ``late`` event); after
    ``dead_after_misses`` misses in a row it is no longer waited for (``dead``), so one dead
    process never freezes the fleet, and its hull goes on under neutral controls (rudder 0,
@@ -63,12 +72,16 @@ from typing import Any, TextIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink.hil import (SIM_COMPID, SIM_SYSID, decode_actuators, hil_state_args, obstacle_distance_args,
-                                  time_usec_of)
+from autopilot.mavlink.hil import (SIM_COMPID, SIM_SYSID, SIMULATOR_MESSAGES, decode_actuators, hil_state_args,
+                                  is_hold_notice, obstacle_distance_args, time_usec_of)
 from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.mavlink.signing import wall_clock_setup
 from autopilot.mavlink.modes import mode_name
 from autopilot.ports import FleetPorts
+from sim.lockstep_hold import release_answer
+from sim.lockstep_links import VesselLink, may_move_link
+from sim.lockstep_timing import StepTiming
+from sim.radio import Radio
 from sim.world import EventLog, TrajectoryWriter, World
 
 
@@ -96,6 +109,10 @@ class LockstepParams:
     #: the fleet's MAVLink signing key (32 bytes; None: unsigned): the HIL link signs with it
     #: and takes only what is signed with it (autopilot.mavlink.signing)
     signing_key: bytes | None = field(default=None, repr=False)
+    #: after the start hold, hold on at t = 0 until a ground station releases it (``--hold``)
+    hold_until_released: bool = False
+    #: longest a vessel's hold notices keep one step waiting, s (> the vessel's PLAN_TIMEOUT_S, 300 s)
+    hold_max_s: float = 330.0
 
     def __post_init__(self) -> None:
         def check(name: str, ok: bool, what: str) -> None:
@@ -111,88 +128,7 @@ class LockstepParams:
         check("hold_resend_s", self.hold_resend_s > 0, "> 0")
         check("record_interval_s", math.isfinite(self.record_interval_s) and self.record_interval_s > 0, "> 0")
         check("progress_interval_s", self.progress_interval_s > 0, "> 0")
-
-
-#: the phases of a step, in order, as :class:`StepTiming` splits it
-STEP_PHASES = ("pace", "sense", "send", "check", "wait_replies", "integrate")
-
-
-@dataclass(kw_only=True)
-class StepTiming:
-    """Where the simulator's time goes while stepping, summed over the steps, in seconds of
-    wall time (``time.perf_counter``) and of this thread's CPU (``time.thread_time``), per
-    phase of :data:`STEP_PHASES`: pacing, sensing (scans and nav states), encoding and sending
-    the frames, checking the instant's collisions and clearances and recording its trajectory
-    rows (while the autopilots work on the frames), waiting for the replies (the CPU spent in
-    it is the receiving: the replies' decoding and handling), integrating the world.
-    Wall time beyond CPU time in a phase of its own work is time the process waited for a
-    core. Per vessel: the reply latency (frame sent to its HIL_ACTUATOR_CONTROLS received)
-    and how often it was the last to answer (the one the step waited for)."""
-
-    steps: int = 0
-    wall_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STEP_PHASES, 0.0))
-    cpu_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STEP_PHASES, 0.0))
-    reply_latency_sum_s: dict[int, float] = field(default_factory=dict)
-    reply_latency_max_s: dict[int, float] = field(default_factory=dict)
-    replies: dict[int, int] = field(default_factory=dict)
-    last_to_answer: dict[int, int] = field(default_factory=dict)
-
-    def add_step(self, marks: list[tuple[float, float]]) -> None:
-        """One step's (wall, CPU) clock readings at the start and after each phase."""
-        for phase, (w0, c0), (w1, c1) in zip(STEP_PHASES, marks, marks[1:]):
-            self.wall_s[phase] += w1 - w0
-            self.cpu_s[phase] += c1 - c0
-        self.steps += 1
-
-    def reply(self, sysid: int, latency_s: float) -> None:
-        self.reply_latency_sum_s[sysid] = self.reply_latency_sum_s.get(sysid, 0.0) + latency_s
-        self.reply_latency_max_s[sysid] = max(self.reply_latency_max_s.get(sysid, 0.0), latency_s)
-        self.replies[sysid] = self.replies.get(sysid, 0) + 1
-
-    def as_dict(self) -> dict[str, Any]:
-        """Totals in seconds and per-step means in milliseconds (``sim-summary.json``)."""
-        n = max(1, self.steps)
-        return {
-            "steps": self.steps,
-            "wall_s": {k: round(v, 4) for k, v in self.wall_s.items()},
-            "cpu_s": {k: round(v, 4) for k, v in self.cpu_s.items()},
-            "wall_per_step_ms": {k: round(1e3 * v / n, 4) for k, v in self.wall_s.items()},
-            "cpu_per_step_ms": {k: round(1e3 * v / n, 4) for k, v in self.cpu_s.items()},
-            "reply_latency_mean_ms": {str(s): round(1e3 * self.reply_latency_sum_s[s] / self.replies[s], 4)
-                                      for s in sorted(self.replies)},
-            "reply_latency_max_ms": {str(s): round(1e3 * v, 3) for s, v in sorted(self.reply_latency_max_s.items())},
-            "last_to_answer": {str(s): v for s, v in sorted(self.last_to_answer.items())},
-        }
-
-
-@dataclass(kw_only=True)
-class VesselLink:
-    """What the simulator knows of one vessel's autopilot process."""
-
-    sysid: int
-    addr: Address | None = None
-    heartbeat_seen: bool = False
-    dead: bool = False
-    consecutive_misses: int = 0
-    late_replies: int = 0
-    #: controls stamped with an earlier step's time (a reply that came after its step's timeout)
-    stale_controls: int = 0
-    #: controls stamped with a time the simulator has not sent
-    future_controls: int = 0
-    mode: str = "UNKNOWN"
-    #: messages claiming this sysid from another address while the link was not dead (dropped)
-    foreign_address_messages: int = 0
-
-    @property
-    def live(self) -> bool:
-        """Waited for each step: heard from, and not given up on."""
-        return self.addr is not None and not self.dead
-
-
-def may_move_link(link: VesselLink, addr: Address) -> bool:
-    """A message from ``addr`` may (re)set the vessel's link address: the first one, the link's
-    own, or a new one once the vessel is dead by the reply-timeout rule (a restarted process)."""
-    return link.addr is None or link.addr == addr or link.dead
+        check("hold_max_s", math.isfinite(self.hold_max_s) and self.hold_max_s > 0, "> 0")
 
 
 class LockstepSimulator:
@@ -225,6 +161,9 @@ class LockstepSimulator:
         self._pace_t0_s = 0.0
         self.timing = StepTiming()
         self._sent_at = 0.0
+        self.radio = Radio(world.scenario.radio, sysids=world.sysids)
+        #: the start hold released by a ground station (hold_until_released)
+        self._released = False
 
     # -- life cycle ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> dict[str, Any]:
@@ -290,6 +229,8 @@ class LockstepSimulator:
                 "stale_controls": {str(s): link.stale_controls for s, link in self.links.items()},
                 "future_controls": {str(s): link.future_controls for s, link in self.links.items()},
                 "foreign_address_messages": {str(s): link.foreign_address_messages for s, link in self.links.items()},
+                "hold_notices": {str(s): link.holds.notices for s, link in self.links.items()},
+                "held_steps": {str(s): link.holds.held_steps for s, link in self.links.items()},
             },
             "collisions": [{"sysid": c.sysid, "with": c.with_, "t_s": round(c.t_s, 6)} for c in self.world.collisions],
             "min_obstacle_clearance_m": finite(self.world.min_obstacle_clearance_m),
@@ -297,6 +238,7 @@ class LockstepSimulator:
             "record_interval_s": self._record_every_steps * self.world.step_s,
             "timing": self.timing.as_dict(),
             "link": self._endpoint.stats.as_dict() if self._endpoint else None,
+            "radio": self.radio.stats(),
         }
 
     # -- stepping -----------------------------------------------------------------------------
@@ -318,7 +260,8 @@ class LockstepSimulator:
             stop.set()
 
     async def _hold(self, stop: asyncio.Event) -> None:
-        """Hold at t = 0 until every vessel has sent a HEARTBEAT or the start timeout passes."""
+        """Hold at t = 0 until every vessel has sent a HEARTBEAT or the start timeout passes,
+        and, with ``hold_until_released``, until a ground station releases it."""
         self._event({"kind": "start", "t_s": 0.0, "vessels": list(self.world.sysids)})
         for c in self.world.initial_collisions():
             self._collision(c)
@@ -327,20 +270,23 @@ class LockstepSimulator:
         navs = self.world.nav_states()
         self._hold_frames = (scans, navs)
         self._awaited_usec = time_usec_of(self.world.time_s)
+        gave_up_waiting = False  # on the missing vessels' heartbeats
         while not stop.is_set():
             missing = [s for s, link in self.links.items() if not link.heartbeat_seen]
-            if not missing:
-                return
             now = time.monotonic()
-            if now >= deadline:
+            if missing and not gave_up_waiting and now >= deadline:
+                gave_up_waiting = True
                 self._log(f"starting without vessel(s) {', '.join(map(str, missing))}: no HEARTBEAT within "
                           f"{self.params.start_timeout_s:g} s (they join when they first send)")
                 self._event({"kind": "missing", "t_s": 0.0, "sysids": missing})
+            waiting = missing and not gave_up_waiting
+            if not waiting and (self._released or not self.params.hold_until_released):
                 return
             self._send_frames(scans, navs)
             self._heard_new.clear()
             try:
-                async with asyncio.timeout(min(self.params.hold_resend_s, deadline - now)):
+                async with asyncio.timeout(min(self.params.hold_resend_s, deadline - now) if waiting
+                                           else self.params.hold_resend_s):
                     await self._heard_new.wait()
             except TimeoutError:
                 pass
@@ -359,13 +305,14 @@ class LockstepSimulator:
             scans, navs = self._hold_frames  # step 0 is the frame the hold was repeating
         else:
             scans, navs = world.scan_ranges_m(), world.nav_states()
+        deliveries = self.radio.step(t_s, {s: nav.xy_m for s, nav in navs.items()})
         marks.append((time.perf_counter(), time.thread_time()))
         if time_usec_of(t_s) != self._awaited_usec:
             self._answered_now = set()
         self._awaited_usec = time_usec_of(t_s)
         self._waiting = live - self._answered_now
         self._answered.clear()
-        self._send_frames(scans, navs, skip=self._answered_now)
+        self._send_frames(scans, navs, deliveries=deliveries, skip=self._answered_now)
         self._sent_at = time.perf_counter()
         marks.append((self._sent_at, time.thread_time()))
         for c in world.check_contacts():
@@ -374,11 +321,7 @@ class LockstepSimulator:
             self._record(trajectory, navs)
         marks.append((time.perf_counter(), time.thread_time()))
         if self._waiting:
-            try:
-                async with asyncio.timeout(self.params.reply_timeout_s):
-                    await self._answered.wait()
-            except TimeoutError:
-                self._missed(sorted(self._waiting), t_s)
+            await self._wait_replies(t_s)
         else:
             await asyncio.sleep(0)  # let datagrams and signals in
         self._waiting = set()
@@ -386,6 +329,24 @@ class LockstepSimulator:
         world.advance()
         marks.append((time.perf_counter(), time.thread_time()))
         self.timing.add_step(marks)
+
+    async def _wait_replies(self, t_s: float) -> None:
+        """Until every vessel waited for has answered; one that is silent for ``reply_timeout_s``
+        is late, unless its hold notices for this step keep coming (:mod:`sim.lockstep_hold`)."""
+        params = self.params
+        while self._waiting:
+            try:
+                async with asyncio.timeout(params.reply_timeout_s):
+                    await self._answered.wait()
+                return
+            except TimeoutError:
+                now = time.monotonic()
+                holding = {s for s in self._waiting if self.links[s].holds.holding(
+                    self._awaited_usec, now, quiet_max_s=params.reply_timeout_s, hold_max_s=params.hold_max_s)}
+                late = sorted(self._waiting - holding)
+                if late:
+                    self._missed(late, t_s)
+                self._waiting = holding
 
     def _record(self, trajectory: TrajectoryWriter, navs) -> None:
         trajectory.write(self.world.trajectory_rows({s: link.mode for s, link in self.links.items()}, navs))
@@ -401,12 +362,20 @@ class LockstepSimulator:
         elif delay > 0:
             await asyncio.sleep(delay)
 
-    def _send_frames(self, scans, navs, *, skip: set[int] = frozenset()) -> None:
+    def _send_frames(self, scans, navs, *, deliveries: dict[int, list[bytes]] | None = None,
+                     skip: set[int] = frozenset()) -> None:
+        """Each vessel's datagram: its radio deliveries, OBSTACLE_DISTANCE, HIL_STATE_QUATERNION
+        (deliveries only to a vessel in ``skip``: it answered this instant already)."""
         ep, geo, world = self._endpoint, self.world.geo, self.world
         range_m = world.sensor.range_m
         for i, sysid in enumerate(world.sysids):
             addr = self.links[sysid].addr
-            if addr is None or sysid in skip:
+            if addr is None:
+                continue
+            heard = deliveries.get(sysid) if deliveries else None
+            if sysid in skip:
+                if heard:
+                    ep.send_frames(heard, addr)
                 continue
             nav = navs[sysid]
             ep.send_args_together([  # framed without building message objects: the hottest encoding
@@ -415,7 +384,7 @@ class LockstepSimulator:
                 (mavlink.MAVLink_hil_state_quaternion_message, hil_state_args(
                     time_s=nav.time_s, xy_m=nav.xy_m, heading_rad=nav.heading_rad, vel_xy_mps=nav.vel_xy_mps,
                     yaw_rate_radps=nav.yaw_rate_radps, water_speed_mps=nav.water_speed_mps, geo=geo)),
-            ], addr)
+            ], addr, prefix=heard)
 
     def _missed(self, sysids: list[int], t_s: float) -> None:
         for s in sysids:
@@ -453,11 +422,14 @@ class LockstepSimulator:
 
     # -- receiving ----------------------------------------------------------------------------
     def _on_message(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        mtype = msg.get_type()
         link = self.links.get(msg.get_srcSystem())
         if link is None:
+            if mtype == "COMMAND_LONG":  # a ground station's (the release of the start hold)
+                self._on_command(msg, addr)
+                return
             self.unknown_sysid_messages += 1
             return
-        mtype = msg.get_type()
         t_s = round(self.world.time_s, 6)
         if not may_move_link(link, addr):
             link.foreign_address_messages += 1
@@ -472,13 +444,19 @@ class LockstepSimulator:
             else:
                 self._log(f"vessel {link.sysid} now speaks from {addr[0]}:{addr[1]}")
                 self._rejoin(link, t_s)
-        if mtype == "HEARTBEAT":
+        if mtype not in SIMULATOR_MESSAGES:  # for the other vessels: on the air, at the world's time
+            self.radio.transmit(link.sysid, msg.get_msgbuf(), t_s=self.world.time_s)
+        elif mtype == "HEARTBEAT":
             if msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
                 link.mode = mode_name(msg.custom_mode)
             if not link.heartbeat_seen:
                 link.heartbeat_seen = True
                 self._heard_new.set()
         elif mtype == "HIL_ACTUATOR_CONTROLS":
+            if is_hold_notice(msg):  # it plans: wait for it, apply nothing
+                if msg.time_usec == self._awaited_usec:
+                    link.holds.notice(msg.time_usec, time.monotonic())
+                return
             if msg.time_usec != self._awaited_usec:
                 if msg.time_usec < self._awaited_usec:  # an earlier step's: late, or a repeat
                     link.stale_controls += 1
@@ -498,6 +476,18 @@ class LockstepSimulator:
                 if not self._waiting:
                     self.timing.last_to_answer[link.sysid] = self.timing.last_to_answer.get(link.sysid, 0) + 1
                     self._answered.set()
+
+    def _on_command(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        answer = release_answer(msg)
+        if answer is None:
+            return
+        release, ack = answer
+        self._endpoint.send(ack, addr)
+        if release and not self._released:
+            self._released = True
+            self._heard_new.set()
+            self._event({"kind": "released", "t_s": round(self.world.time_s, 6), "by": msg.get_srcSystem()})
+            self._log(f"released by system {msg.get_srcSystem()} at t={self.world.time_s:.1f} s")
 
     def _rejoin(self, link: VesselLink, t_s: float) -> None:
         if link.dead:

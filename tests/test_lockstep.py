@@ -326,3 +326,112 @@ def test_an_autopilot_always_a_step_late_is_given_up_and_not_waited_for_again(fl
     assert sim.links[3].dead and not sim.links[1].dead
     assert consecutive(standins[0].frames_usec) and len(set(standins[2].frames_usec)) == 50  # still fed every step
     assert [e["kind"] for e in read_events(tmp_path / "out") if e.get("sysid") == 3] == ["late", "late", "late", "dead"]
+
+
+# ------------------------------------------------------------------------------------------------
+# the hold until released, hold notices, the radio on the simulator link (in-process simulator,
+# hand-written vessels on real loopback sockets)
+# ------------------------------------------------------------------------------------------------
+class ScriptedVessel:
+    """A vessel's simulator link: answers every state at once with rudder 0 (``extra``: messages
+    for the radio sent in the same datagram before the answer, by state time) except the state
+    at ``hold_at_s``, which it holds for ``hold_for_s`` with hold notices claiming rudder 1. Keeps
+    every message heard as (datagram number, type, time_usec, source sysid)."""
+
+    def __init__(self, sysid: int, *, sim_addr, extra=None, hold_at_s: float | None = None,
+                 hold_for_s: float = 0.0) -> None:
+        self.sysid, self.sim_addr, self.extra = sysid, sim_addr, extra or {}
+        self.hold_usec = None if hold_at_s is None else time_usec_of(hold_at_s)
+        self.hold_for_s = hold_for_s
+        self.heard: list[tuple[int, str, int | None, int]] = []
+        self.tasks: list[asyncio.Task] = []
+
+    async def open(self) -> "ScriptedVessel":
+        self.ep = await MavEndpoint.open(sysid=self.sysid, remote_addr=self.sim_addr, on_message=self._on)
+        self.ep.send(self.ep.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT, 3, 0, 0, 0))
+        return self
+
+    def _on(self, msg, addr) -> None:
+        self.heard.append((self.ep.stats.datagrams_in, msg.get_type(), getattr(msg, "time_usec", None),
+                           msg.get_srcSystem()))
+        if msg.get_type() != "HIL_STATE_QUATERNION":
+            return
+        answer = encode_actuators(time_usec=msg.time_usec, rudder=0.0, throttle=0.5, armed=True)
+        if msg.time_usec == self.hold_usec:
+            self.hold_usec = None
+            self.tasks.append(asyncio.ensure_future(self._hold(msg.time_usec, answer)))
+            return
+        self.ep.send_together([*self.extra.get(msg.time_usec, []), answer])
+
+    async def _hold(self, time_usec: int, answer) -> None:
+        from autopilot.mavlink.hil import HIL_ACTUATOR_CONTROLS_FLAG_HOLD, HIL_ACTUATOR_CONTROLS_FLAG_LOCKSTEP
+
+        notice = mavlink.MAVLink_hil_actuator_controls_message(
+            time_usec, [0.0, 0.0, 1.0, 0.5] + [0.0] * 12, 0,
+            HIL_ACTUATOR_CONTROLS_FLAG_LOCKSTEP | HIL_ACTUATOR_CONTROLS_FLAG_HOLD)
+        for _ in range(round(self.hold_for_s / 0.25)):
+            self.ep.send(notice)
+            await asyncio.sleep(0.25)
+        self.ep.send(answer)
+
+    async def close(self) -> None:
+        for t in self.tasks:
+            t.cancel()
+        self.ep.close()
+        await self.ep.wait_closed()
+
+
+def test_held_start_release_hold_notices_and_radio_deliveries(fleet_ports, tmp_path, write_scenario):
+    from autopilot.scenario import load_scenario
+    from sim.lockstep import LockstepParams, LockstepSimulator
+    from sim.world import World
+
+    world = World(load_scenario(write_scenario(THREE_VESSELS)))
+    params = LockstepParams(port_base=fleet_ports.port_base, duration_s=1.0, reply_timeout_s=0.3,
+                            start_timeout_s=5.0, hold_until_released=True, hold_resend_s=0.1)
+    sim = LockstepSimulator(world, params=params, out_dir=tmp_path / "out", log=(tmp_path / "log").open("w"))
+    sim_addr = (fleet_ports.host, fleet_ports.sim_hil)
+    said = mavlink.MAVLink_named_value_int_message(300, b"ROUTE", 7)
+
+    async def run():
+        stop = asyncio.Event()
+        task = asyncio.create_task(sim.run(stop))
+        vessels = [await ScriptedVessel(1, sim_addr=sim_addr, extra={time_usec_of(0.3): [said]},
+                                        hold_at_s=0.5, hold_for_s=1.5).open(),
+                   await ScriptedVessel(2, sim_addr=sim_addr).open(),
+                   await ScriptedVessel(3, sim_addr=sim_addr).open()]
+        acks = []
+        gcs = await MavEndpoint.open(sysid=255, compid=190, on_message=lambda m, a: acks.append(m))
+        try:
+            await asyncio.sleep(1.0)  # held: only t = 0 frames, however long
+            held = {v.sysid: {u for _, t, u, _ in v.heard if t == "HIL_STATE_QUATERNION"} for v in vessels}
+            gcs.send(mavlink.MAVLink_command_long_message(250, 1, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 0,
+                                                          1, 0, 0, 0, 0, 0, 0), sim_addr)
+            async with asyncio.timeout(60):
+                return await task, vessels, acks, held
+        finally:
+            gcs.close()
+            for v in vessels:
+                await v.close()
+
+    summary, vessels, acks, held = asyncio.run(run())
+    sim._log_file.close()
+    assert held == {1: {0}, 2: {0}, 3: {0}}
+    assert [(a.get_type(), a.command, a.result) for a in acks] == [
+        ("COMMAND_ACK", mavlink.MAV_CMD_DO_PAUSE_CONTINUE, mavlink.MAV_RESULT_ACCEPTED)]
+    assert summary["steps"] == 10 and summary["stopped_by"] == "duration"
+    # the held step was waited for: nobody late, the notices' rudder never applied
+    assert summary["counters"]["late_replies"] == {"1": 0, "2": 0, "3": 0}
+    assert summary["counters"]["held_steps"]["1"] == 1 and summary["counters"]["hold_notices"]["1"] >= 5
+    assert summary["timing"]["reply_latency_max_ms"]["1"] > 1000.0
+    assert abs(world.nav_states()[1].yaw_rate_radps) < 1e-9
+    # vessel 1's message at t = 0.3 reaches the others at the head of their t = 0.4 datagram
+    for v in vessels[1:]:
+        [datagram] = [d for d, t, u, _ in v.heard if t == "HIL_STATE_QUATERNION" and u == time_usec_of(0.4)]
+        assert [(t, src) for d, t, _, src in v.heard if d == datagram] == [
+            ("NAMED_VALUE_INT", 1), ("OBSTACLE_DISTANCE", 250), ("HIL_STATE_QUATERNION", 250)]
+    assert not [t for _, t, _, _ in vessels[0].heard if t == "NAMED_VALUE_INT"]  # not to its sender
+    radio = summary["radio"]
+    assert radio["ideal"] and radio["transmissions"] == {"1": 1, "2": 0, "3": 0}
+    assert radio["deliveries"] == {"1": 0, "2": 1, "3": 1}
+    assert [e["kind"] for e in read_events(tmp_path / "out")][:2] == ["start", "released"]

@@ -65,6 +65,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--range-noise-m", type=_seconds(False), default=0.0, metavar="M",
                    help="standard deviation of Gaussian range-sensor noise, m, seeded by the scenario's "
                         "sim.seed (default 0)")
+    p.add_argument("--hold", action="store_true",
+                   help="hold at t=0 (re-sending the t=0 frames) until a ground station sends COMMAND_LONG "
+                        "MAV_CMD_DO_PAUSE_CONTINUE param1=1 to sysid 250 (fleetpilot run does, after its start sequence)")
     add_signing_option(p)
     p.set_defaults(handler=main)
 
@@ -85,6 +88,7 @@ def main(args: argparse.Namespace) -> int:
             port_base=args.port_base, speedup=args.speedup, duration_s=args.duration_s,
             start_timeout_s=args.start_timeout_s, reply_timeout_s=args.reply_timeout_s,
             record_interval_s=args.record_interval_s, signing_key=signing_key(args),
+            hold_until_released=args.hold,
         )
         sensor = RangeSensorParams(range_m=scenario.sensing.range_m, noise_std_m=args.range_noise_m)
     except ValueError as exc:

@@ -340,15 +340,22 @@ class MavEndpoint(asyncio.DatagramProtocol):
         output): one system call and one wake-up of the receiver instead of one per message."""
         self._send_datagram([self._pack(msg) for msg in msgs], addr)
 
-    def send_args_together(self, items: list[tuple[type, tuple | list]], addr: Address | None = None) -> None:
+    def send_args_together(self, items: list[tuple[type, tuple | list]], addr: Address | None = None, *,
+                           prefix: list[bytes] | None = None) -> None:
         """As :meth:`send_together`, for messages given as (message class, constructor
         arguments): framed by :func:`frame_of` without building the message objects (the
-        simulator's two HIL messages per vessel per step), signed as :meth:`send` signs."""
+        simulator's two HIL messages per vessel per step), signed as :meth:`send` signs.
+        ``prefix``: whole MAVLink frames of other senders, sent as they are (not re-framed nor
+        re-signed: the simulator's radio deliveries) at the head of the same datagram."""
         self._refresh_signing_clock()
-        frames = []
+        frames = list(prefix) if prefix else []
         for msgtype, args in items:
             frames.append(frame_of(self.mav, msgtype, args))
             self.mav.seq = (self.mav.seq + 1) % 256
+        self._send_datagram(frames, addr)
+
+    def send_frames(self, frames: list[bytes], addr: Address | None = None) -> None:
+        """Whole MAVLink frames (of any sender), as they are, in one datagram."""
         self._send_datagram(frames, addr)
 
     def _send_datagram(self, frames: list[bytes], addr: Address | None) -> None:
