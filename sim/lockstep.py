@@ -111,6 +111,9 @@ class LockstepParams:
     signing_key: bytes | None = field(default=None, repr=False)
     #: after the start hold, hold on at t = 0 until a ground station releases it (``--hold``)
     hold_until_released: bool = False
+    #: at ``duration_s``, record the final instant and hold there until stopped (``--hold-at-end``:
+    #: the run ends on the same step in every run, not when the launcher's signal comes)
+    hold_at_end: bool = False
     #: longest a vessel's hold notices keep one step waiting, s (> the vessel's PLAN_TIMEOUT_S, 300 s)
     hold_max_s: float = 330.0
 
@@ -256,6 +259,10 @@ class LockstepSimulator:
                 self._collision(c)
             if self._last_recorded_step != self.world.steps:
                 self._record(trajectory, self.world.nav_states())
+            if self.params.hold_at_end and self.stopped_by == "duration":
+                self._event({"kind": "end", "t_s": round(self.world.time_s, 6)})
+                self._log(f"holding at the end, t={self.world.time_s:.1f} s, until stopped")
+                await stop.wait()
         finally:
             stop.set()
 

@@ -68,6 +68,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--hold", action="store_true",
                    help="hold at t=0 (re-sending the t=0 frames) until a ground station sends COMMAND_LONG "
                         "MAV_CMD_DO_PAUSE_CONTINUE param1=1 to sysid 250 (fleetpilot run does, after its start sequence)")
+    p.add_argument("--hold-at-end", action="store_true",
+                   help="with --duration-s: record the final instant, then hold there (no more steps) until "
+                        "SIGINT/SIGTERM, so that the run ends on the same step every time")
     add_signing_option(p)
     p.set_defaults(handler=main)
 
@@ -88,7 +91,7 @@ def main(args: argparse.Namespace) -> int:
             port_base=args.port_base, speedup=args.speedup, duration_s=args.duration_s,
             start_timeout_s=args.start_timeout_s, reply_timeout_s=args.reply_timeout_s,
             record_interval_s=args.record_interval_s, signing_key=signing_key(args),
-            hold_until_released=args.hold,
+            hold_until_released=args.hold, hold_at_end=args.hold_at_end,
         )
         sensor = RangeSensorParams(range_m=scenario.sensing.range_m, noise_std_m=args.range_noise_m)
     except ValueError as exc:

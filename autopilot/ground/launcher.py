@@ -38,6 +38,7 @@ from typing import TextIO
 
 from autopilot.ground.fleet_identity import check_fleet, format_fleet_id, new_fleet_id
 from autopilot.ground.ground_truth import leader_at_goal
+from autopilot.ground.held_start import held_end_reached, held_sim_args
 from autopilot.ground.lifeline import child_environment
 from autopilot.ground.supervisor import Supervisor
 from autopilot.ports import FleetPorts
@@ -100,6 +101,7 @@ class FleetProcesses:
     #: the fleet's signing passphrase (None: unsigned): handed to every child in its
     #: environment (FLEETPILOT_SIGNING_PASSPHRASE), never on a command line that ps shows
     signing_passphrase: str | None = field(default=None, repr=False)
+    hold: bool = False  # start the simulator held (autopilot.ground.held_start; fly_scenario releases it)
     children: list[_Child] = field(default_factory=list)
 
     def state_dir(self, sysid: int) -> Path:
@@ -111,7 +113,7 @@ class FleetProcesses:
         scenario = str(self.scenario_path)
         port_base = str(self.ports.port_base)
         cmds = [("sim", base + ["sim", scenario, "--port-base", port_base, "--speedup", self.speedup,
-                                "--out", str(self.out_dir)])]
+                                "--out", str(self.out_dir)] + (held_sim_args(self.scenario) if self.hold else []))]
         identity = ["--fleet-id", format_fleet_id(self.fleet_id)] if self.fleet_id else []
         for v in self.scenario.vessels:
             cmds.append((f"vessel-{v.sysid}", base + [
@@ -284,6 +286,8 @@ async def fly_scenario(
     await watched(ground.start_fleet(gcs, leader=leader, followers=followers), "starting")
     note(f"started: leader {leader} AUTO" + (f", followers {', '.join(map(str, followers))} FOLLOW"
                                              if followers else ""))
+    if processes is not None and processes.hold:  # the simulator's first step comes now
+        await watched(gcs.release_simulator((processes.ports.host, processes.ports.sim_hil)), "releasing the simulator")
 
     last_seq = len(mission) - 1
     goal_xy_m = tuple(scenario.mission.waypoints_xy_m[-1])
@@ -302,7 +306,7 @@ async def fly_scenario(
                 where = "no position" if distance_m is None else f"the leader {distance_m:.0f} m from it"
                 note(f"the leader reports the mission complete, but the simulator has {where}: watching on")
         sim_times = [v.time_s for v in gcs.vessels.values() if v.time_s is not None]
-        if sim_times and max(sim_times) > scenario.mission.time_limit_s:
+        if sim_times and max(sim_times) > scenario.mission.time_limit_s and held_end_reached(processes):
             return Outcome(completed=False, reason=f"time limit: {scenario.mission.time_limit_s:g} s of "
                                                    "simulation time passed")
         if time.monotonic() - started > timeout_s:
@@ -429,7 +433,7 @@ async def run_fleet(options: RunOptions, *, view=None, print_line: Callable[[str
     fleet_id = new_fleet_id()
     processes = FleetProcesses(scenario_path=options.scenario_path, scenario=scenario, ports=ports,
                                out_dir=out_dir, speedup=options.speedup, mqtt_url=options.mqtt_url,
-                               fleet_id=fleet_id, signing_passphrase=options.signing_passphrase)
+                               fleet_id=fleet_id, signing_passphrase=options.signing_passphrase, hold=True)
     note = view.note if view is not None else print_line
     supervisor = Supervisor(processes=processes, on_note=note)
     interrupted = False

@@ -35,6 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.ground.errors import GcsError, NoResponse, Refused, VesselNotFound, enum_name
 from autopilot.ground.mission_transfers import MissionTransfers
 from autopilot.ground.vessel_telemetry import VESSEL_COMPID, StatusEvent, StatusTextJoiner, VesselTelemetry
+from autopilot.mavlink.hil import SIM_SYSID
 from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.mavlink.modes import Mode, mode_number
 from autopilot.mavlink.signing import wall_clock_setup
@@ -205,6 +206,11 @@ class GroundStation(MissionTransfers):
     # -- receiving ----------------------------------------------------------------------------
     def _handle(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
         sysid = msg.get_srcSystem()
+        if sysid == SIM_SYSID:  # the simulator's answer to release_simulator: no vessel
+            for want_sysid, types, queue in self._subscriptions:
+                if want_sysid == sysid and msg.get_type() in types:
+                    queue.put_nowait(msg)
+            return
         if msg.get_srcComponent() != VESSEL_COMPID or sysid == self.params.sysid:
             return  # another ground station, a camera, ourselves: not a vessel
         mtype = msg.get_type()
@@ -274,10 +280,14 @@ class GroundStation(MissionTransfers):
             return vessel.address
         return self.link.default_remote if self.link is not None else None
 
-    def send(self, sysid: int, msg: mavlink.MAVLink_message) -> None:
-        """Send to a vessel (and record it in that vessel's tlog)."""
+    def send(self, sysid: int, msg: mavlink.MAVLink_message, addr: Address | None = None) -> None:
+        """Send to a vessel (and record it in that vessel's tlog); with ``addr``, to a system
+        there that is not a vessel (the simulator; no tlog)."""
         if self.link is None:
             raise GcsError("the ground station is closed")
+        if addr is not None:
+            self.link.send(msg, addr)
+            return
         addr = self._address_of(sysid)
         if addr is None:
             raise VesselNotFound(f"no address for vessel {sysid}: no heartbeat seen from it")
@@ -297,16 +307,17 @@ class GroundStation(MissionTransfers):
             tlog.flush()
 
     # -- command protocol ---------------------------------------------------------------------
-    async def command(self, sysid: int, command: int, *params: float) -> None:
+    async def command(self, sysid: int, command: int, *params: float, addr: Address | None = None) -> None:
         """COMMAND_LONG ``command`` with up to 7 params; returns on MAV_RESULT_ACCEPTED, raises
-        :class:`Refused` on another result and :class:`NoResponse` without any answer."""
+        :class:`Refused` on another result and :class:`NoResponse` without any answer. ``addr``:
+        to a system there that is not a vessel (see :meth:`send`)."""
         p = self.params
         values = [float(v) for v in params] + [0.0] * (7 - len(params))
         name = enum_name("MAV_CMD", command)
         with self._subscribe(sysid, ("COMMAND_ACK",)) as queue:
             for confirmation in range(p.command_retries + 1):
                 self.send(sysid, mavlink.MAVLink_command_long_message(
-                    sysid, VESSEL_COMPID, command, confirmation, *values))
+                    sysid, VESSEL_COMPID, command, confirmation, *values), addr)
                 wait_s = p.command_timeout_s
                 try:
                     while True:
@@ -330,6 +341,15 @@ class GroundStation(MissionTransfers):
                 return await self._next_for_us(queue, timeout_s=timeout_s)
             except TimeoutError:
                 raise NoResponse(f"vessel {sysid}: no {reply_type} within {timeout_s:g} s") from None
+
+    async def release_simulator(self, sim_addr: Address) -> None:
+        """End the hold at t = 0 of a simulator started with ``--hold`` (sysid 250, compid 1, its
+        HIL port ``sim_addr``): COMMAND_LONG MAV_CMD_DO_PAUSE_CONTINUE param1 = 1, retried as
+        :meth:`command` does; raises :class:`GcsError` (one line) unless it is ACCEPTED."""
+        try:
+            await self.command(SIM_SYSID, mavlink.MAV_CMD_DO_PAUSE_CONTINUE, 1.0, addr=sim_addr)
+        except (NoResponse, Refused) as exc:
+            raise GcsError(f"the simulator at {sim_addr[0]}:{sim_addr[1]} was not released: {exc}") from None
 
     async def arm(self, sysid: int, *, arm: bool = True) -> None:
         await self.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
