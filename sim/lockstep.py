@@ -72,13 +72,13 @@ from typing import Any, TextIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink.hil import (SIM_COMPID, SIM_SYSID, SIMULATOR_MESSAGES, decode_actuators, hil_state_args,
-                                  is_hold_notice, obstacle_distance_args, time_usec_of)
+from autopilot.mavlink.hil import SIM_COMPID, SIM_SYSID, SIMULATOR_MESSAGES, decode_actuators, is_hold_notice, time_usec_of
 from autopilot.mavlink.link import Address, MavEndpoint
 from autopilot.mavlink.signing import wall_clock_setup
 from autopilot.mavlink.modes import mode_name
 from autopilot.ports import FleetPorts
-from sim.lockstep_hold import release_answer
+from sim.lockstep_frames import send_frames
+from sim.lockstep_hold import mission_over, release_answer
 from sim.lockstep_links import VesselLink, may_move_link
 from sim.lockstep_timing import StepTiming
 from sim.radio import Radio
@@ -111,8 +111,9 @@ class LockstepParams:
     signing_key: bytes | None = field(default=None, repr=False)
     #: after the start hold, hold on at t = 0 until a ground station releases it (``--hold``)
     hold_until_released: bool = False
-    #: at ``duration_s``, record the final instant and hold there until stopped (``--hold-at-end``:
-    #: the run ends on the same step in every run, not when the launcher's signal comes)
+    #: at ``duration_s``, or when the leader holds at its last waypoint (sim.lockstep_hold), record
+    #: the final instant and hold there until stopped (``--hold-at-end``: the run ends on the same
+    #: step in every run, not when the launcher's signal comes)
     hold_at_end: bool = False
     #: longest a vessel's hold notices keep one step waiting, s (> the vessel's PLAN_TIMEOUT_S, 300 s)
     hold_max_s: float = 330.0
@@ -254,12 +255,15 @@ class LockstepSimulator:
                 if self.params.duration_s is not None and self.world.time_s >= self.params.duration_s - 1e-9:
                     self.stopped_by = "duration"
                     break
+                if self.params.hold_at_end and mission_over(self.world, self.links):
+                    self.stopped_by = "mission"
+                    break
                 await self._step_once(trajectory)
             for c in self.world.check_contacts():  # the final state, on a clean stop
                 self._collision(c)
             if self._last_recorded_step != self.world.steps:
                 self._record(trajectory, self.world.nav_states())
-            if self.params.hold_at_end and self.stopped_by == "duration":
+            if self.params.hold_at_end and self.stopped_by in ("duration", "mission"):
                 self._event({"kind": "end", "t_s": round(self.world.time_s, 6)})
                 self._log(f"holding at the end, t={self.world.time_s:.1f} s, until stopped")
                 await stop.wait()
@@ -289,7 +293,7 @@ class LockstepSimulator:
             waiting = missing and not gave_up_waiting
             if not waiting and (self._released or not self.params.hold_until_released):
                 return
-            self._send_frames(scans, navs)
+            send_frames(self._endpoint, self.world, self.links, scans, navs)
             self._heard_new.clear()
             try:
                 async with asyncio.timeout(min(self.params.hold_resend_s, deadline - now) if waiting
@@ -319,7 +323,8 @@ class LockstepSimulator:
         self._awaited_usec = time_usec_of(t_s)
         self._waiting = live - self._answered_now
         self._answered.clear()
-        self._send_frames(scans, navs, deliveries=deliveries, skip=self._answered_now)
+        send_frames(self._endpoint, self.world, self.links, scans, navs, deliveries=deliveries,
+                    skip=self._answered_now)
         self._sent_at = time.perf_counter()
         marks.append((self._sent_at, time.thread_time()))
         for c in world.check_contacts():
@@ -368,30 +373,6 @@ class LockstepSimulator:
             self._pace_wall0, self._pace_t0_s = now, t_s
         elif delay > 0:
             await asyncio.sleep(delay)
-
-    def _send_frames(self, scans, navs, *, deliveries: dict[int, list[bytes]] | None = None,
-                     skip: set[int] = frozenset()) -> None:
-        """Each vessel's datagram: its radio deliveries, OBSTACLE_DISTANCE, HIL_STATE_QUATERNION
-        (deliveries only to a vessel in ``skip``: it answered this instant already)."""
-        ep, geo, world = self._endpoint, self.world.geo, self.world
-        range_m = world.sensor.range_m
-        for i, sysid in enumerate(world.sysids):
-            addr = self.links[sysid].addr
-            if addr is None:
-                continue
-            heard = deliveries.get(sysid) if deliveries else None
-            if sysid in skip:
-                if heard:
-                    ep.send_frames(heard, addr)
-                continue
-            nav = navs[sysid]
-            ep.send_args_together([  # framed without building message objects: the hottest encoding
-                (mavlink.MAVLink_obstacle_distance_message, obstacle_distance_args(
-                    time_s=nav.time_s, distances_m=scans[i], max_range_m=range_m)),
-                (mavlink.MAVLink_hil_state_quaternion_message, hil_state_args(
-                    time_s=nav.time_s, xy_m=nav.xy_m, heading_rad=nav.heading_rad, vel_xy_mps=nav.vel_xy_mps,
-                    yaw_rate_radps=nav.yaw_rate_radps, water_speed_mps=nav.water_speed_mps, geo=geo)),
-            ], addr, prefix=heard)
 
     def _missed(self, sysids: list[int], t_s: float) -> None:
         for s in sysids:
@@ -456,6 +437,7 @@ class LockstepSimulator:
         elif mtype == "HEARTBEAT":
             if msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
                 link.mode = mode_name(msg.custom_mode)
+                link.was_auto = link.was_auto or link.mode == "AUTO"
             if not link.heartbeat_seen:
                 link.heartbeat_seen = True
                 self._heard_new.set()

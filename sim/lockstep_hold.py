@@ -7,6 +7,10 @@ of the start hold (``fleetpilot sim --hold``).
   not count it late while its notices for the awaited step keep coming (each within
   ``reply_timeout_s`` of the last), for at most ``hold_max_s`` of wall time from the first;
   the notice's controls are never applied (:class:`HoldNotices`).
+- *The mission's end* (:func:`mission_over`, for ``hold_at_end``): the leader, having reported
+  AUTO, reports HOLD (its mode-change HEARTBEAT comes with its answer to a step, so on the same
+  step in every run) within the mission's acceptance radius of its last waypoint (the world's
+  ground truth).
 - *The release* (:func:`release_answer`): COMMAND_LONG MAV_CMD_DO_PAUSE_CONTINUE with
   ``param1`` = 1 (continue) addressed to the simulator (sysid 250 or 0) ends a hold at t = 0
   kept with ``hold_until_released``; it is answered COMMAND_ACK ACCEPTED (also when nothing is
@@ -16,11 +20,18 @@ of the start hold (``fleetpilot sim --hold``).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.hil import SIM_SYSID
+
+if TYPE_CHECKING:
+    from sim.lockstep_links import VesselLink
+    from sim.world import World
 
 
 @dataclass(kw_only=True)
@@ -59,3 +70,15 @@ def release_answer(msg: mavlink.MAVLink_command_long_message
     result = mavlink.MAV_RESULT_ACCEPTED if release else mavlink.MAV_RESULT_UNSUPPORTED
     return release, mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
                                                         msg.get_srcComponent())
+
+
+def mission_over(world: "World", links: Mapping[int, "VesselLink"]) -> bool:
+    """The leader holds at its mission's last waypoint (see the module's docstring)."""
+    scenario = world.scenario
+    link = links[scenario.leader.sysid]
+    if not (link.was_auto and link.mode == "HOLD"):
+        return False
+    i = world.sysids.index(link.sysid)
+    goal_x_m, goal_y_m = scenario.mission.waypoints_xy_m[-1]
+    return math.hypot(float(world.state.x_m[i]) - goal_x_m,
+                      float(world.state.y_m[i]) - goal_y_m) <= scenario.mission.acceptance_radius_m

@@ -25,6 +25,8 @@ class VesselLink:
     #: controls stamped with a time the simulator has not sent
     future_controls: int = 0
     mode: str = "UNKNOWN"
+    #: it has reported AUTO (a leader's mission under way)
+    was_auto: bool = False
     #: messages claiming this sysid from another address while the link was not dead (dropped)
     foreign_address_messages: int = 0
     #: its hold notices (a step it holds while it plans)

@@ -31,20 +31,25 @@ seed = 11
 pytestmark = pytest.mark.e2e
 
 
-def scenario(tmp_path: Path, *, radio: bool) -> Path:
+def scenario(tmp_path: Path, *, radio: bool, goal_xy_m: tuple[float, float] | None = None) -> Path:
+    """paper-obstacles with the time limit TIME_LIMIT_S (or, with ``goal_xy_m``, a nearer goal
+    and a time limit it is reached well within)."""
     text = (REPO / "missions" / "paper-obstacles.toml").read_text(encoding="utf-8")
-    assert "time_limit_s = 2400.0" in text
-    text = text.replace("time_limit_s = 2400.0", f"time_limit_s = {TIME_LIMIT_S}")
+    assert "time_limit_s = 2400.0" in text and "waypoints_xy_m = [[5000.0, 5000.0]]" in text
+    if goal_xy_m is None:
+        text = text.replace("time_limit_s = 2400.0", f"time_limit_s = {TIME_LIMIT_S}")
+    else:
+        text = text.replace("waypoints_xy_m = [[5000.0, 5000.0]]", f"waypoints_xy_m = [[{goal_xy_m[0]}, {goal_xy_m[1]}]]")
     path = tmp_path / "paper-obstacles-short.toml"
     path.write_text(text + (RADIO if radio else ""), encoding="utf-8")
     return path
 
 
-def fly(path: Path, out: Path, port_base: int) -> tuple[bytes, dict]:
+def fly(path: Path, out: Path, port_base: int, *, ending: str = "time limit") -> tuple[bytes, dict]:
     proc = subprocess.run([sys.executable, "-m", "autopilot", "run", str(path), "--out", str(out), "--no-plots",
                            "--speedup", "max", "--port-base", str(port_base)],
                           capture_output=True, text=True, timeout=300, cwd=path.parent)
-    assert "time limit" in proc.stdout, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert ending in proc.stdout, proc.stdout[-2000:] + proc.stderr[-2000:]
     summary = json.loads((out / "sim-summary.json").read_text(encoding="utf-8"))
     return (out / "trajectory.csv").read_bytes(), summary
 
@@ -61,3 +66,13 @@ def test_two_runs_give_the_same_trajectory_byte_for_byte(tmp_path, fleet_ports, 
     assert summary["counters"]["late_replies"] == {s: 0 for s in summary["counters"]["late_replies"]}
     losses = sum(n for row in summary["radio"]["losses"].values() for n in row.values())
     assert summary["radio"]["ideal"] is not radio and (losses > 0) is radio
+
+
+def test_two_completed_runs_end_on_the_same_step(tmp_path, fleet_ports):
+    """The simulator ends a held run on the step its leader holds at the goal, not when the
+    launcher's signal comes: the trajectory's tail is the same too."""
+    path = scenario(tmp_path, radio=True, goal_xy_m=(1500.0, 1500.0))
+    first, summary = fly(path, tmp_path / "run-1", fleet_ports.port_base, ending="COMPLETED")
+    second, _ = fly(path, tmp_path / "run-2", fleet_ports.port_base, ending="COMPLETED")
+    assert summary["sim_time_s"] < 600.0
+    assert first == second

@@ -69,8 +69,9 @@ def add_parser(subparsers) -> None:
                    help="hold at t=0 (re-sending the t=0 frames) until a ground station sends COMMAND_LONG "
                         "MAV_CMD_DO_PAUSE_CONTINUE param1=1 to sysid 250 (fleetpilot run does, after its start sequence)")
     p.add_argument("--hold-at-end", action="store_true",
-                   help="with --duration-s: record the final instant, then hold there (no more steps) until "
-                        "SIGINT/SIGTERM, so that the run ends on the same step every time")
+                   help="at --duration-s, or once the leader holds at its mission's last waypoint: record the "
+                        "final instant, then hold there (no more steps) until SIGINT/SIGTERM, so that the run "
+                        "ends on the same step every time")
     add_signing_option(p)
     p.set_defaults(handler=main)
 

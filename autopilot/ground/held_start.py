@@ -5,9 +5,10 @@ The launcher starts ``fleetpilot sim`` with :func:`held_sim_args`: ``--hold`` ke
 (re-sending the t = 0 frames) until the launcher's ground station releases it after the start
 sequence (upload, arm, modes, MISSION_START: every vessel has taken them before the first step),
 and ``--hold-at-end --duration-s`` ends its run :data:`HELD_END_MARGIN_S` after the scenario's
-time limit, on its own, rather than when the launcher's SIGTERM comes: it records the final
-instant, writes an ``end`` event to ``sim-events.jsonl`` and holds there; the launcher ends a run
-on the time limit only once that event is written (:func:`held_end_reached`). ``fleetpilot up``
+time limit, or at the step the leader holds at its last waypoint, on its own, rather than when
+the launcher's SIGTERM comes: it records the final instant, writes an ``end`` event to
+``sim-events.jsonl`` and holds there; the launcher ends a run on the time limit or the mission's
+completion only once that event is written (:func:`held_end_reached`). ``fleetpilot up``
 does not hold.
 """
 

@@ -296,7 +296,7 @@ async def fly_scenario(
         if on_tick is not None:
             on_tick()
         lead = gcs.vessels.get(leader)
-        if ground.mission_complete(lead, last_seq=last_seq):
+        if ground.mission_complete(lead, last_seq=last_seq) and held_end_reached(processes):
             at_goal, distance_m = (True, None) if trajectory_path is None else leader_at_goal(
                 trajectory_path, sysid=leader, goal_xy_m=goal_xy_m, radius_m=scenario.mission.acceptance_radius_m)
             if at_goal:
