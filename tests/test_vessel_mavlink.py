@@ -223,8 +223,6 @@ def test_params_refused_out_of_range_and_kept_across_sigkill(fleet):
 
 @pytest.mark.e2e
 def test_telemetry_rates_on_simulation_time_and_lockstep(fleet):
-    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # where vessel 2 would listen
-    peer.bind((fleet.ports.host, fleet.ports.vessel_peer(2)))
     sim = fleet.sim()
     fleet.vessel()
     gcs = fleet.gcs(bind_port=fleet.ports.gcs_output)
@@ -244,18 +242,9 @@ def test_telemetry_rates_on_simulation_time_and_lockstep(fleet):
                      "VFR_HUD": 2, "MISSION_CURRENT": 1}.items():
         assert rates.get(name, 0) >= 0.7 * hz, (name, rates)
     assert sim.mismatched == 0 and sim.answered >= sim.sent - 2  # every state answered, same stamp
-    # the peer link: this vessel's position to every other vessel, >= 5 Hz of simulation time
-    peer.setblocking(False)
-    stamps = []
-    try:
-        while True:
-            for m in gcs.mav.parse_buffer(peer.recv(65536)) or []:
-                if m.get_type() == "GLOBAL_POSITION_INT" and m.get_srcSystem() == 1:
-                    stamps.append(m.time_boot_ms)
-    except BlockingIOError:
-        pass
-    finally:
-        peer.close()
+    # the radio on the simulator link: this vessel's position to the fleet, >= 5 Hz of simulation time
+    stamps = [m.time_boot_ms for m in list(sim.radio) if m.get_type() == "GLOBAL_POSITION_INT"
+              and m.get_srcSystem() == 1]
     assert len(stamps) >= 10 and len(stamps) / ((stamps[-1] - stamps[0]) / 1000.0) >= 4.5
     assert sim.heartbeats and sim.heartbeats[0].type == mavlink.MAV_TYPE_SURFACE_BOAT
     # the simulator stops: neutral controls and a STATUSTEXT, then cleared when it returns

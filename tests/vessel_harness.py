@@ -227,6 +227,8 @@ class StandInSim(threading.Thread):
         self.answered = 0
         self.mismatched = 0
         self.heartbeats: list[mavlink.MAVLink_message] = []
+        #: what the vessel sent for the other vessels (the radio's traffic, on the simulator link)
+        self.radio: list[mavlink.MAVLink_message] = []
         self._halt = threading.Event()
         self.paused = threading.Event()
 
@@ -268,7 +270,9 @@ class StandInSim(threading.Thread):
                 for m in msgs:
                     if m.get_type() == "HEARTBEAT":
                         self.heartbeats.append(m)
-                    elif m.get_type() == "HIL_ACTUATOR_CONTROLS":
+                    elif m.get_type() != "HIL_ACTUATOR_CONTROLS":
+                        self.radio.append(m)
+                    else:
                         if m.time_usec == usec:
                             rudder, throttle = decode_actuators(m)
                             self.answered += 1
