@@ -34,38 +34,48 @@ COMMAND_ACK (anything else raises :class:`InProcessError`). In a real run the sa
 seconds of simulation time later (the processes start, the fleet steps meanwhile); compare times
 from the leader's "Planning" STATUSTEXT (:attr:`FleetRun.start_s`).
 
+Every vessel-to-vessel message goes over the radio (:class:`sim.radio.Radio`, the scenario's
+``[radio]``; without it the ideal link), as in a SITL fleet, where it rides the simulator link:
+a vessel's ``Link.PEER`` transmit (``To.FLEET``, ``PeerId`` or a reply to a peer's address
+alike) is one :meth:`~sim.radio.Radio.transmit` of its frame (encoded and, with a key, signed
+once by that vessel's peer endpoint), stamped with the world time of the step it was sent in;
+a message for one vessel (its ``target_system``) reaches every vessel in range, and the cores
+keep what is theirs. What the radio delivers is handed to the receiver's core as ``Link.PEER``
+from the simulator's address. The ideal link delivers at the next step whatever was sent in
+this one (so a peer's state of t_k reaches the others with the frames of t_{k+1}, and each
+message of the route's mission protocol takes a step).
+
 Each step k, at t_k = k * step_s (as :mod:`sim.lockstep`):
 
-1. every core whose timer is due gets :meth:`~VesselCore.handle_timer`, and the ground station
+1. the radio runs to t_k (:meth:`~sim.radio.Radio.step`, with the vessels' positions at t_k):
+   what arrives by t_k, per vessel;
+2. every core whose timer is due gets :meth:`~VesselCore.handle_timer`, and the ground station
    its heartbeat if due;
-2. each vessel, in the scenario's order, gets OBSTACLE_DISTANCE then HIL_STATE_QUATERNION at
-   t_k (framed from :mod:`autopilot.mavlink.hil`'s ``*_args`` in one datagram, as the simulator
-   sends them), on ``Link.SIM``; the HIL_ACTUATOR_CONTROLS with the same ``time_usec`` it answers
-   (first, in the same output: the lockstep) are its controls; no answer raises;
-3. the instant's collisions and clearances are checked and its trajectory rows recorded;
-4. everything else the cores sent is delivered, until nobody has anything more to send: peer
-   messages (``To.FLEET``: every other core, one frame; ``PeerId``; a reply to a peer's address)
-   to the receiving cores' ``Link.PEER``, so every vessel hears the others' states of t_k after
-   its own frame of t_k and before t_{k+1} (a link faster than a step; over UDP at ``--speedup
-   max`` a peer's state sometimes comes before the receiver's own frame of the instant, and is
-   then stamped a step early; measured on paper-obstacles: delivered as soon as sent, in the
-   scenario's order, the formation converges 12 s earlier, UDP runs lie between the two;
-   tests/test_inprocess.py has the numbers), ground-station traffic to the ground station (its own
-   receive path: :class:`autopilot.ground.station.GroundStation`, which keeps each vessel's
-   telemetry and reassembles its STATUSTEXTs), heartbeats to the simulator (the trajectory's
-   mode column); a planning job is run at once, synchronously (planning costs no simulation
-   time), and its route (or the exception it raised) handed back with
+3. each vessel, in the scenario's order, gets the radio's deliveries of step 1 (``Link.PEER``,
+   in arrival order), then OBSTACLE_DISTANCE and HIL_STATE_QUATERNION at t_k (framed from
+   :mod:`autopilot.mavlink.hil`'s ``*_args`` in one datagram, as the simulator sends them), on
+   ``Link.SIM``; the HIL_ACTUATOR_CONTROLS with the same ``time_usec`` it answers (first, in the
+   same output: the lockstep) are its controls; no answer raises;
+4. the instant's collisions and clearances are checked and its trajectory rows recorded;
+5. everything else the cores sent is delivered, until nobody has anything more to send:
+   ground-station traffic to the ground station (its own receive path:
+   :class:`autopilot.ground.station.GroundStation`, which keeps each vessel's telemetry and
+   reassembles its STATUSTEXTs) and the ground station's to the vessels, at once; heartbeats to
+   the simulator (the trajectory's mode column); peer messages go on the radio (delivered from
+   step 1 of a later step on); a planning job is run at once, synchronously (planning costs no
+   simulation time), and its route (or the exception it raised) handed back with
    :meth:`~VesselCore.plan_finished`;
-5. the run ends when the leader's mission is complete and it holds (as the ground station sees
+6. the run ends when the leader's mission is complete and it holds (as the ground station sees
    it: :func:`autopilot.ground.station.mission_complete`), or at the time limit; else the world
    is integrated to t_{k+1}.
 
 :func:`fly` returns a :class:`FleetRun` (per-vessel tracks, the STATUSTEXT events, collisions,
 separation and clearance extremes, completion, the leader's planned routes) and, given
 ``out_dir``, writes what ``fleetpilot run`` writes: ``trajectory.csv`` (:class:`sim.world.TrajectoryWriter`),
-``sim-events.jsonl``, ``sim-summary.json``, ``gcs-events.jsonl`` and ``metrics.json`` (and with
-``plots`` the two pictures) by :func:`autopilot.ground.report.write_report`, plus
-``fleet.log`` (the cores' log lines, ``vessel N: ...``).
+``sim-events.jsonl``, ``sim-summary.json`` (the radio's :meth:`~sim.radio.Radio.stats` as
+``radio``), ``gcs-events.jsonl`` and ``metrics.json`` (and with ``plots`` the two pictures) by
+:func:`autopilot.ground.report.write_report`, plus ``fleet.log`` (the cores' log lines,
+``vessel N: ...``).
 """
 
 from __future__ import annotations
@@ -103,6 +113,7 @@ from autopilot.vessel.persist import MemoryStore
 from autopilot.vessel.link_signing import LINK_IDS
 from autopilot.vessel.params import params_for_vessel
 from sim.lockstep import SIM_COMPID, SIM_SYSID
+from sim.radio import Radio
 from sim.world import EventLog, TrajectoryWriter, World
 
 #: Where the cores see the other ends of their links (names only: nothing is bound).
@@ -423,6 +434,9 @@ class InProcessFleet:
         self._senders = {(s, link): _Sender(s, mavlink.MAV_COMP_ID_AUTOPILOT1, signing_key=signing_key,
                                             link_id=LINK_IDS[link]) for s in self.sysids for link in Link}
         self._sim = _Sender(SIM_SYSID, SIM_COMPID, signing_key=signing_key)
+        #: every vessel-to-vessel message goes over the radio (the scenario's [radio]; none: ideal)
+        self.radio = Radio(scenario.radio, sysids=self.sysids)
+        self._radio_in: dict[int, list[bytes]] = {s: [] for s in self.sysids}
         self._peer_addrs = {s: (PORTS.host, PORTS.vessel_peer(s)) for s in self.sysids}
         self._peer_sysid_at = {a: s for s, a in self._peer_addrs.items()}
         self._gcs_addrs = {s: (PORTS.host, PORTS.vessel_gcs(s)) for s in self.sysids}
@@ -467,6 +481,7 @@ class InProcessFleet:
             while True:
                 t_s = world.time_s
                 self._now = t_s
+                self._radio_in = self.radio.step(t_s, world.positions_xy_m())
                 self._timers()
                 scans, navs = world.scan_ranges_m(), world.nav_states()
                 self._send_frames(scans, navs)
@@ -519,6 +534,7 @@ class InProcessFleet:
             "min_obstacle_clearance_m": finite(world.min_obstacle_clearance_m),
             "min_vessel_separation_m": finite(world.min_vessel_separation_m),
             "record_interval_s": self._record_every_steps * world.step_s,
+            "radio": self.radio.stats(),
         }
         (out_dir / SIM_SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         (out_dir / FLEET_LOG_FILE).write_text("".join(line + "\n" for line in self.log_lines), encoding="utf-8")
@@ -541,11 +557,20 @@ class InProcessFleet:
                     yaw_rate_radps=nav.yaw_rate_radps, water_speed_mps=nav.water_speed_mps, geo=geo)),
             ])
             core = self.cores[sysid]
+            self._hand_radio_deliveries(sysid)
             for msg in _decode(data, f"simulator to vessel {sysid}", self._senders[(sysid, Link.SIM)]):
                 out = core.receive(Link.SIM, msg, SIM_ADDR, self._now)
                 if msg.get_type() == "HIL_STATE_QUATERNION":
                     self._take_answer(sysid, out)
                 self._route(sysid, out)
+
+    def _hand_radio_deliveries(self, sysid: int) -> None:
+        """What the radio delivered to the vessel by this step, as Link.PEER messages from the
+        simulator's address (in a SITL fleet they come on the simulator link, before the frames)."""
+        core, frames, self._radio_in[sysid] = self.cores[sysid], self._radio_in[sysid], []
+        for data in frames:
+            for msg in _decode(data, f"radio to vessel {sysid}", self._senders[(sysid, Link.PEER)]):
+                self._route(sysid, core.receive(Link.PEER, msg, SIM_ADDR, self._now))
 
     def _take_answer(self, sysid: int, out: CoreOutput) -> None:
         """The lockstep: the first thing a vessel sends for a state is its HIL_ACTUATOR_CONTROLS
@@ -612,21 +637,21 @@ class InProcessFleet:
                 if tx.to is not To.GROUND_STATIONS and tx.to != GCS_ADDR:
                     raise InProcessError(f"vessel {sysid}: a ground-station message to {tx.to!r}")
                 self._queue.append(_Delivery(Link.GCS, None, sysid, data, self._gcs_addrs[sysid]))
-            else:
-                for to in self._peer_targets(sysid, tx.to):
-                    self._queue.append(_Delivery(Link.PEER, to, sysid, data, self._peer_addrs[sysid]))
+            else:  # on the air: one transmission, whoever it is for (its target_system says)
+                self._check_peer_target(sysid, tx.to)
+                self.radio.transmit(sysid, data, t_s=self.world.time_s)
         for job in out.plan_jobs:
             self._plan(sysid, job)
 
-    def _peer_targets(self, sysid: int, to) -> list[int]:
-        if to is To.FLEET:
-            return [s for s in self.sysids if s != sysid]
+    def _check_peer_target(self, sysid: int, to) -> None:
+        """A peer message goes to the fleet, a fleet-mate, or back to where a peer's came from
+        (the simulator's address: the radio; a peer port)."""
+        if to is To.FLEET or to == SIM_ADDR or to in self._peer_sysid_at:
+            return
         if isinstance(to, PeerId):
             if to.sysid not in self.cores:
                 raise InProcessError(f"vessel {sysid}: a peer message to system {to.sysid}, not in the fleet")
-            return [to.sysid]
-        if to in self._peer_sysid_at:
-            return [self._peer_sysid_at[to]]
+            return
         raise InProcessError(f"vessel {sysid}: a peer message to {to!r}, nobody's peer address")
 
     def _plan(self, sysid: int, job: PlanJob) -> None:

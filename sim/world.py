@@ -164,6 +164,10 @@ class World:
         """Vessel centres, N x 2 (x east, y north), metres."""
         return np.column_stack((self.state.x_m, self.state.y_m))
 
+    def positions_xy_m(self) -> dict[int, tuple[float, float]]:
+        """Each vessel's centre by sysid (x east, y north), metres: what the radio needs."""
+        return {s: (float(x), float(y)) for s, x, y in zip(self.sysids, self.state.x_m, self.state.y_m)}
+
     def nav_states(self) -> dict[int, NavState]:
         """Every vessel's true navigation state (its 'GPS and compass', before encoding)."""
         vx, vy = velocity_over_ground_xy_mps(self.state, current_xy_mps=self.current_xy_mps)

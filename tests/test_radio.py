@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import random
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -250,3 +251,42 @@ def test_stats_are_json_with_the_settings():
     assert s["settings"] == {"range_m": 5000.0, "loss": 0.1, "latency_s": 0.0, "jitter_s": 0.0, "burst_mean_s": 0.0,
                              "burst_interval_s": 30.0, "bandwidth_bps": None, "queue_bytes": None, "seed": 4}
     assert s["transmissions"] == {"1": 10, "2": 0}
+
+
+# ------------------------------------------------------------------------------------------------
+# The in-process fleet's peer traffic goes over the radio
+# ------------------------------------------------------------------------------------------------
+def _fly_briefly(tmp_path, radio: RadioSpec | None, *, duration_s: float = 30.0):
+    import dataclasses
+
+    from autopilot.scenario import load_scenario
+    from sim.inprocess import fly
+
+    missions = Path(__file__).resolve().parent.parent / "missions"
+    scenario = dataclasses.replace(load_scenario(missions / "paper-obstacles.toml"), radio=radio)
+    run = fly(scenario, duration_s=duration_s, out_dir=tmp_path)
+    return run, json.loads((tmp_path / "sim-summary.json").read_text())["radio"]
+
+
+def test_the_in_process_fleet_sends_every_peer_message_once_on_the_ideal_link(tmp_path):
+    run, radio = _fly_briefly(tmp_path, None)
+    assert radio["ideal"] is True
+    sent, got = sum(radio["transmissions"].values()), sum(radio["deliveries"].values())
+    # each vessel's state at 5 Hz once (a broadcast), every frame to the 4 others by the next step
+    assert all(140 <= n <= 400 for n in radio["transmissions"].values()), radio["transmissions"]
+    assert 4 * sent - 4 * 10 <= got <= 4 * sent  # the last step's frames are still on the air
+    ages = run.metrics["radio"]["worst_peer_age_s"]
+    # the state stream's period, 0.2 s; 0.4 where the stream skips a beat (its deadline, t + 0.2,
+    # is sometimes a rounding above the step two on)
+    assert set(ages) == {"2", "3", "4", "5"} and all(0.2 - 1e-9 <= a <= 0.4 + 1e-9 for a in ages.values())
+
+
+def test_the_in_process_fleet_loses_peer_messages_beyond_range(tmp_path):
+    run, radio = _fly_briefly(tmp_path, RadioSpec(range_m=900.0, loss=0.2, seed=3))
+    assert radio["ideal"] is False and radio["settings"]["range_m"] == 900.0
+    losses = radio["losses"]
+    assert all(losses[k]["range"] > 0 for k in "12345") and losses["1"]["random"] > 0
+    # followers 2 and 4 start 825 and 781 m from the leader, 3 and 5 1.5 and 1.8 km
+    ages = run.metrics["radio"]["worst_peer_age_matrix_s"]
+    assert ages["3"]["1"] is None and ages["5"]["1"] is None
+    assert ages["2"]["1"] is not None and ages["4"]["1"] is not None

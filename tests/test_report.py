@@ -158,8 +158,28 @@ def test_metrics_from_the_simulators_files(write_scenario, tmp_path):
         "virtual_obstacles": [{"sysid": 2, "t_s": 60.0, "xy_m": [480.0, 160.0]}],
         "leader_path": {"planner": "direct", "length_m": 1000.0, "min_clearance_m": None,
                         "plan_time_s": m["leader_path"]["plan_time_s"]},
+        "radio": None,  # the simulator wrote no radio
     }
     json.dumps(m, allow_nan=False)  # valid JSON: no infinities
+
+
+def test_radio_metrics_give_each_follower_its_worst_age_over_whom_it_listens_to(write_scenario):
+    from autopilot.ground.radio_metrics import radio_metrics
+
+    scenario = load_scenario(write_scenario(SCENARIO.replace(
+        'planner = "direct"', 'planner = "direct"\n    [[vessels]]\n    sysid = 3\n    xy_m = [-100.0, 100.0]')
+        .replace("tolerance_m = 20.0", "tolerance_m = 20.0\n    listens_to = { 2 = [1], 3 = [1, 2] }")))
+    matrix = {"1": {"2": 0.4, "3": 0.6}, "2": {"1": 1.5, "3": 9.0}, "3": {"1": 2.0, "2": 3.5}}
+    summary = {"ideal": False, "settings": {"loss": 0.1}, "transmissions": {"1": 5, "2": 4, "3": 4},
+               "deliveries": {"1": 8, "2": 9, "3": 8},
+               "losses": {k: {"range": 0, "random": 1, "burst": 0, "queue": 0} for k in "123"},
+               "worst_peer_age_s": matrix}
+    m = radio_metrics(summary, scenario=scenario)
+    assert m["worst_peer_age_s"] == {"2": 1.5, "3": 3.5}  # 2 hears 1 (not 3); 3 hears 1 and 2
+    assert m["worst_peer_age_matrix_s"] == matrix and m["transmissions"] == summary["transmissions"]
+    never = radio_metrics({**summary, "worst_peer_age_s": {**matrix, "3": {"1": 2.0, "2": None}}}, scenario=scenario)
+    assert never["worst_peer_age_s"]["3"] is None  # never heard 2
+    assert radio_metrics(None, scenario=scenario) is None
 
 
 def test_clearances_from_the_trajectory_without_a_summary(write_scenario, tmp_path):

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from autopilot.formation.events import EventKind
+from autopilot.ground.radio_metrics import radio_metrics
 from autopilot.scenario import Scenario
 
 TRAJECTORY_FILE = "trajectory.csv"
@@ -317,6 +318,7 @@ def build_metrics(
         "avoidance": [ep.as_dict() for ep in episodes],
         "virtual_obstacles": virtual_obstacles(gcs_events),
         "leader_path": dict(leader_path) if leader_path is not None else leader_path_metrics(scenario),
+        "radio": radio_metrics(summary.get("radio"), scenario=scenario),
     }
     if restarts is not None:
         metrics["restarts"] = [{"sysid": int(r["sysid"]), "t_s": r["t_s"]} for r in restarts]
