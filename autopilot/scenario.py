@@ -3,8 +3,11 @@
 Every key is checked: an unknown key, a wrong type, a value out of its range or a grid too large
 (:mod:`autopilot.scenario_limits`), a missing leader, two vessels with one sysid, a ``listens_to``
 edge to a vessel that does not exist, a follower with no path to the leader, a chart that is
-missing or not an image, a start, waypoint or obstacle on land or off the chart. Each raises
-:class:`ScenarioError`: one line naming the file, the key and the problem (the CLI's exit 2).
+missing or not an image, a start, waypoint or obstacle on land or off the chart, radio settings
+that do not go together. Each raises :class:`ScenarioError` (the tables are read with
+:mod:`autopilot.scenario_table`): one line naming the file, the key and the problem (the CLI's
+exit 2). The optional ``[radio]`` table is :class:`RadioSpec` (``Scenario.radio``; absent: None,
+the ideal link).
 
 SI inside: the file's ``speed_kn`` and ``course_deg`` become ``speed_mps`` and ``course_rad``
 (clockwise from north). Positions are local metres, x east, y north, from ``world.origin``.
