@@ -339,13 +339,18 @@ def test_a_follower_that_lacks_the_announced_version_asks_and_gets_it(tmp_path):
     radio = Radio(cores, key=None, deaf={frozenset({1, 3}), frozenset({2, 3})})  # 3 hears nobody
     job = start_mission(cores[1], now=1.0)
     radio.deliver(1, cores[1].plan_finished(job, route=job.run(), error=None, now=1.0), 1.0)
-    assert cores[3].route_receiver.version == 0
-    radio.deaf = {frozenset({1, 3})}  # 3 comes within 2's range: the next announcement reaches it
-    now = 1.0
-    while now < 3.05:
+    run_timers(cores, radio, 1.0, 10.5)  # the push to 3 is given up (6 x 1.5 s); the next after 5 s
+    assert cores[3].route_receiver.version == 0 and cores[1].route_delivery.followers[3].retry_at_s > 14.0
+    radio.deaf = {frozenset({1, 3})}  # 3 comes within 2's range: the announcements reach it
+    run_timers(cores, radio, 10.5, 13.5)
+    assert cores[3].route_receiver.version == 1 and cores[1].route_delivery.delivered(3) == 1
+    assert "MISSION_REQUEST_LIST" in {mtype for dst, src, mtype in radio.heard if src == 3}
+
+
+def run_timers(cores: dict[int, VesselCore], radio: Radio, from_s: float, until_s: float) -> None:
+    now = from_s
+    while now < until_s:
         now += 0.05
         for s, core in cores.items():
             if (t := core.next_timer()) is not None and t <= now:
                 radio.deliver(s, core.handle_timer(now), now)
-    assert cores[3].route_receiver.version == 1 and cores[1].route_delivery.delivered(3) == 1
-    assert ("MISSION_REQUEST_LIST" in {mtype for dst, src, mtype in radio.heard if src == 3})

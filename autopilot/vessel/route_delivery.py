@@ -22,9 +22,9 @@ simulation steps in every run.
 **Follower** (:class:`RouteReceiver`): a mission server on the peer link that takes a route
 only from the leader's sysid (anyone else gets MAV_MISSION_DENIED) and gives it to the
 follower's law as the leader's route, not its own mission. Its route version is the announced
-version in force when the completed transfer's MISSION_COUNT came; on an announcement of another
-version it asks the leader (MISSION_REQUEST_LIST), unless a transfer runs or it refused that
-version's route. Replies to the leader go to the leader (``PeerId``), whichever vessel relayed
+version in force when the completed transfer's MISSION_COUNT came; on a second announcement in a
+row of another version (the first of a new version comes with its push) it asks the leader
+(MISSION_REQUEST_LIST), unless a transfer runs or it refused that version's route. Replies to the leader go to the leader (``PeerId``), whichever vessel relayed
 what it answers.
 
 Clock: ``now`` is the clock the services are given (the vessel's clock), seconds; every timer is
@@ -231,9 +231,11 @@ class RouteReceiver:
         self._emit(out, output)
 
     def announcement(self, out: CoreOutput, msg: mavlink.MAVLink_message, now: float) -> None:
-        """The leader's NAMED_VALUE_INT ROUTE: ask for the route if ours is another version."""
-        self.announced = int(msg.value)
-        if self.announced not in (self.version, self._refused) and not self.server.uploading:
+        """The leader's NAMED_VALUE_INT ROUTE: ask for the route if ours is another version and
+        this one was announced before (a new version is pushed at once: no need to ask)."""
+        before, self.announced = self.announced, int(msg.value)
+        if (self.announced == before and self.announced not in (self.version, self._refused)
+                and not self.server.uploading):
             out.log(f"route {self.announced} announced, ours is {self.version}: asking the leader")
             out.send(Link.PEER, mavlink.MAVLink_mission_request_list_message(
                 self.leader, mavlink.MAV_COMP_ID_AUTOPILOT1, mavlink.MAV_MISSION_TYPE_MISSION), PeerId(self.leader))
