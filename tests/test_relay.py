@@ -6,6 +6,7 @@ state and route, through 2."""
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings, strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.codec import decode_datagram
@@ -354,3 +355,14 @@ def run_timers(cores: dict[int, VesselCore], radio: Radio, from_s: float, until_
         for s, core in cores.items():
             if (t := core.next_timer()) is not None and t <= now:
                 radio.deliver(s, core.handle_timer(now), now)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(min_value=0, max_value=255), st.binary(min_size=0, max_size=128))
+def test_any_relay_tunnel_payload_is_unwrapped_or_counted_never_raised(length, payload):
+    tunnel = mavlink.MAVLink_tunnel_message(0, 0, RELAY_PAYLOAD_TYPE, length, list(payload.ljust(128, b"\0")))
+    relay = relay_of(2, hops=3)
+    out = CoreOutput()
+    inner = relay.unwrap(out, Receiver().message(Sender(3).frame(tunnel)), 1.0)
+    counted = relay.counters.malformed + relay.counters.refused + relay.counters.unwrapped
+    assert counted == 1 and (inner is None) == (relay.counters.unwrapped == 0)

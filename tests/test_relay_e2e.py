@@ -20,6 +20,8 @@ from test_formation_e2e import RUN_TIMEOUT_S, SAFETY_DISTANCE_M, Run
 REPO = Path(__file__).resolve().parent.parent
 SCENARIO = REPO / "missions" / "radio-relay.toml"
 RANK_1, RANK_2 = (2, 3), (4, 5)
+#: mid-mission (the leader reaches its goal at about 910 s), s
+LATE_S = 400.0
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(RUN_TIMEOUT_S + 60.0)]
 
@@ -62,6 +64,10 @@ def test_the_rank_2_followers_hold_their_slots_through_relayed_state(tmp_path, f
         after = [float(r["slot_error_m"]) for r in rows[sysid]
                  if float(r["t_s"]) >= converged_s and r["slot_error_m"] not in ("", "nan")]
         assert after and max(after) <= tolerance_m, (sysid, max(after, default=None))
+        # from mid-mission on, well inside it (measured in one process: at most 5.3 m, RMS 1.8 m)
+        late = [float(r["slot_error_m"]) for r in rows[sysid]
+                if float(r["t_s"]) >= LATE_S and r["slot_error_m"] not in ("", "nan")]
+        assert late and max(late) <= tolerance_m / 2, (sysid, max(late, default=None))
     if "radio" in m:  # the simulator's radio summary (metrics.json "radio")
         losses = m["radio"]["losses"]
         assert sum(int(v.get("range", 0)) for v in losses.values()) > 0
