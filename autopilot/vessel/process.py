@@ -6,9 +6,10 @@ tlog, the clock (``time.monotonic()`` as ``now``), the planner's worker thread, 
 task group.
 
 - **simulator link** (ephemeral port -> ``ports.sim_hil``): To.SIMULATOR, and with
-  ``peer_link="sim"`` (the default) every ``Link.PEER`` transmit too (To.FLEET and PeerId
+  ``peer_link="sim"`` (the default) the ``Link.PEER`` transmits too (To.FLEET and PeerId
   alike, one transmission each: the simulator's radio is a broadcast medium and a PeerId
-  message is addressed by its own target_system). Everything one core output sends on this
+  message is addressed by its own target_system; and replies to what the radio brought, whose
+  address is the simulator's; a reply to what came to the peer port goes back there). Everything one core output sends on this
   socket goes in ONE datagram, in order (:meth:`MavEndpoint.send_together`), so the lockstep
   answer and what was sent with it reach the simulator together, stamped with one step. A
   message that arrives here from a sysid other than the simulator's (the radio's deliveries,
@@ -266,9 +267,13 @@ class VesselProcess:
                 ep.set_signing(_setup(out.signing, link))
         on_sim: list[mavlink.MAVLink_message] = []
         peer_on_sim = self.options.peer_link == "sim"
+        sim_addr = (self.ports.host, self.ports.sim_hil)
         for t in out.transmits:
             to = t.to
-            if to is To.SIMULATOR or (peer_on_sim and t.link is Link.PEER):
+            # on the radio: the fleet, one peer, or a reply to what the radio brought (a reply to
+            # what came to the peer port, a wired link, goes back there)
+            if to is To.SIMULATOR or (peer_on_sim and t.link is Link.PEER and (
+                    to is To.FLEET or type(to) is PeerId or to == sim_addr)):
                 on_sim.append(t.message)
             elif to is To.GROUND_STATIONS:
                 gcs.send_to_all(t.message, self.core.ground_stations.addresses)
