@@ -20,6 +20,11 @@ SIM_HIL_PORT = 14500
 VESSEL_PEER_PORT_BASE = 15000
 
 
+#: Where a vessel's messages to its fleet-mates go (``fleetpilot vessel --peer-link``): "sim", the
+#: simulator's radio on the simulator link (the default); "udp", straight to their peer ports.
+PEER_LINKS = ("sim", "udp")
+
+
 @dataclass(frozen=True, kw_only=True)
 class FleetPorts:
     """All the ports of one fleet, shifted by ``port_base``."""

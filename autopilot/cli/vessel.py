@@ -27,7 +27,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="the launcher's fleet identity (1-16 hex digits), reported in AUTOPILOT_VERSION's uid")
     p.add_argument("--fresh", action="store_true",
                    help="a new flight: do not resume the flight record of the state directory (mode, armed, item)")
-    p.add_argument("--peer-link", choices=("sim", "udp"), default="sim",
+    from autopilot.ports import PEER_LINKS
+
+    p.add_argument("--peer-link", choices=PEER_LINKS, default=PEER_LINKS[0],
                    help="where messages to the other vessels go: 'sim', the simulator's radio on the simulator "
                         "link (default), or 'udp', straight to their peer ports")
     add_signing_option(p)

@@ -51,7 +51,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.mavlink.hil import SIM_SYSID
 from autopilot.mavlink.link import Address, MavEndpoint, TlogWriter
 from autopilot.mavlink.signing import SigningSetup, signing_timestamp
-from autopilot.ports import FleetPorts
+from autopilot.ports import PEER_LINKS, FleetPorts
 from autopilot.scenario import Scenario
 from autopilot.vessel.core import CoreOutput, Link, PeerId, PlanJob, To, VesselCore, plan_route
 from autopilot.vessel.link_signing import LINK_IDS, SigningChange, VesselSigning
@@ -68,8 +68,6 @@ TIMER_MAX_SLEEP_S = 0.1
 TLOG_FLUSH_S = 1.0
 EXIT_OK = 0
 EXIT_BUG = 1
-#: Where Link.PEER goes: the simulator's radio (on the simulator socket) or the peer ports over UDP.
-PEER_LINKS = ("sim", "udp")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -84,7 +82,7 @@ class VesselOptions:
     #: the fleet's signing key (SHA-256 of its passphrase); None: the stored one, if any
     signing_key: bytes | None = field(default=None, repr=False)
     #: where Link.PEER goes (:data:`PEER_LINKS`): "sim", the simulator's radio; "udp", the peer ports
-    peer_link: str = "sim"
+    peer_link: str = PEER_LINKS[0]
 
     def __post_init__(self) -> None:
         if self.peer_link not in PEER_LINKS:
