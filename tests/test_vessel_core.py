@@ -18,6 +18,7 @@ from autopilot.vessel.core import CoreOutput, Link, PeerId, To, VesselCore
 from autopilot.vessel.persist import MemoryStore
 from autopilot.vessel.params import PARAM_TABLE
 from autopilot.vessel.route_delivery import ROUTE_RETRIES, ROUTE_RETRY_S, ROUTE_TIMEOUT_S
+from autopilot.vessel.streams import PEER_PERIOD_S, STREAM_PERIODS_S
 from vessel_harness import GCS_COMPID, GCS_SYSID, ORIGIN, latlon_e7, write_chart_scenario
 
 GCS_ADDR = ("127.0.0.1", 14550)
@@ -116,6 +117,31 @@ def test_each_hil_state_gets_one_answer_first_with_its_time(scenario):
     out = core.receive(Link.SIM, hil(12.6), SIM_ADDR, 0.31)
     assert types(out)[0] == "HIL_ACTUATOR_CONTROLS" and out.transmits[0].message.time_usec == 12_600_000
     assert "GLOBAL_POSITION_INT" not in types(out)
+
+
+@pytest.mark.parametrize("step_s", [0.2, 0.1])
+def test_every_stream_keeps_its_rate_on_the_simulators_step_grid(scenario, step_s):
+    """1000 consecutive states at t_k = k * step_s (the simulator's grid, stamped in whole
+    microseconds): the 5 Hz peer state goes out every 0.2 s exactly (never a skipped step, which
+    float deadlines t + 0.2 made a rounding error late), as does every ground stream whose period
+    is a multiple of the step."""
+    core = make(scenario)
+    n = 1000
+    sent: dict[tuple[str, str], list[int]] = {}
+    for k in range(n):
+        out = core.receive(Link.SIM, hil(k * step_s), SIM_ADDR, 0.1 + k * step_s)
+        for t in out.transmits:
+            if t.link is not Link.SIM:
+                sent.setdefault((t.link.name, t.message.get_type()), []).append(k)
+    for (link, name), period_s in [(("PEER", "GLOBAL_POSITION_INT"), PEER_PERIOD_S),
+                                   *((("GCS", name), p) for name, p in STREAM_PERIODS_S.items()
+                                     if name != "SLOT_ERR")]:  # (SLOT_ERR: a follower in FOLLOW only)
+        every = round(period_s / step_s)
+        if abs(every * step_s - period_s) > 1e-9:
+            continue  # (a period off the step grid alternates between the steps either side)
+        steps = sent[(link, name)]
+        assert len(steps) == len(range(0, n, every)), (link, name)
+        assert {b - a for a, b in zip(steps, steps[1:])} == {every}, (link, name)
 
 
 def test_an_invalid_state_is_counted_and_answered_neutral(scenario):

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink import telemetry
+from autopilot.mavlink.hil import time_usec_of
 from autopilot.mavlink.link import Address
 from autopilot.mavlink.modes import Mode, base_mode_flags, system_status
 from autopilot.mavlink.position import global_position_int
@@ -58,32 +59,40 @@ REQUESTABLE = {0: "HEARTBEAT", 1: "SYS_STATUS", 33: "GLOBAL_POSITION_INT", 30: "
 
 @dataclass(kw_only=True)
 class StreamSchedule:
-    """Deadlines per stream on one clock; :meth:`due` returns the streams to send now."""
+    """Deadlines per stream on one clock; :meth:`due` returns the streams to send now.
+
+    Deadlines are whole microseconds of the clock (the HIL ``time_usec``'s unit): the simulator's
+    steps are t_k = k * step_s stamped in microseconds, so with a period that is a multiple of the
+    step every deadline falls exactly on a step. (In float seconds, t + 0.2 is sometimes a
+    rounding error above the step 0.2 s later, and the stream skipped a step.)"""
 
     periods_s: dict[str, float] = field(default_factory=lambda: dict(STREAM_PERIODS_S))
     clock: str = "wall"  # "wall" or "sim"
-    _next_s: dict[str, float] = field(default_factory=dict)
+    _next_us: dict[str, int] = field(default_factory=dict)
 
     def use_clock(self, clock: str) -> None:
         """Switch clocks (sim <-> wall): every stream is due at once on the new one."""
         if clock != self.clock:
             self.clock = clock
-            self._next_s.clear()
+            self._next_us.clear()
 
     def next_due_s(self) -> float:
         """The earliest deadline on the schedule's clock (-inf: a stream is due at once)."""
-        if len(self._next_s) < len(self.periods_s):
+        if len(self._next_us) < len(self.periods_s):
             return float("-inf")
-        return min(self._next_s.values())
+        return min(self._next_us.values()) * 1e-6
 
     def due(self, now_s: float) -> list[str]:
+        now_us = time_usec_of(now_s)
         out = []
-        for name, period in self.periods_s.items():
-            nxt = self._next_s.get(name)
-            if nxt is None or now_s >= nxt or now_s < nxt - 2 * period:  # (clock went back: restart)
+        for name, period_s in self.periods_s.items():
+            period_us = time_usec_of(period_s)
+            nxt = self._next_us.get(name)
+            if nxt is None or now_us >= nxt or now_us < nxt - 2 * period_us:  # (clock went back: restart)
                 out.append(name)
                 # keep the grid (no drift) unless far behind
-                self._next_s[name] = now_s + period if nxt is None or now_s - nxt > period else nxt + period
+                self._next_us[name] = now_us + period_us if nxt is None or now_us - nxt > period_us \
+                    else nxt + period_us
         return out
 
 
@@ -132,7 +141,7 @@ class Telemetry:
     def __init__(self, core: "VesselCore") -> None:
         self.core = core
         self.schedule = StreamSchedule()
-        self._peer_next_s: float | None = None
+        self.peer_schedule = StreamSchedule(periods_s={"GLOBAL_POSITION_INT": PEER_PERIOD_S}, clock="sim")
 
     # -- messages --------------------------------------------------------------------------------
     def heartbeat(self) -> mavlink.MAVLink_message:
@@ -197,9 +206,8 @@ class Telemetry:
                 out.send(Link.GCS, msg, To.GROUND_STATIONS)
 
     def send_peer_state(self, out: CoreOutput, nav: NavState) -> None:
-        """This vessel's GLOBAL_POSITION_INT to the fleet every PEER_PERIOD_S of simulation time."""
-        nxt = self._peer_next_s
-        if not self.core.peer_sysids or nxt is not None and nxt - 2 * PEER_PERIOD_S <= nav.time_s < nxt:
-            return
-        self._peer_next_s = nav.time_s + PEER_PERIOD_S
-        out.send(Link.PEER, global_position_int(nav, time_s=nav.time_s), To.FLEET)
+        """This vessel's GLOBAL_POSITION_INT to the fleet every PEER_PERIOD_S of simulation time
+        (the ground streams' schedule: on a grid of whole microseconds, so at step_s = 0.2 s every
+        state goes out, at 0.1 s every second one)."""
+        if self.core.peer_sysids and self.peer_schedule.due(nav.time_s):
+            out.send(Link.PEER, global_position_int(nav, time_s=nav.time_s), To.FLEET)
