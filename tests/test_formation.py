@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from autopilot.formation.consensus import (
@@ -296,15 +296,39 @@ def rooted_graphs(draw):
     return listens, starts, course
 
 
+def slowest_decay_rate_per_s(listens_to, *, gain_per_s: float, step_s: float) -> float:
+    """The rate (1/s) at which the followers' slowest slot-error mode decays in
+    ``simulate_consensus`` once unsaturated: forward Euler of xi' = -k L_f xi is
+    xi_(m+1) = (I - k dt L_f) xi_m, so the mode of eigenvalue lambda of L_f (the followers' block
+    of the Laplacian) shrinks by |1 - k dt lambda| per step of dt; the slowest is the largest."""
+    followers = sorted(listens_to)
+    _, _, laplacian = graph_matrices(listens_to, [1, *followers])
+    lam = np.linalg.eigvals(laplacian[1:, 1:])
+    return -math.log(float(np.max(np.abs(1.0 - gain_per_s * step_s * lam)))) / step_s
+
+
 @settings(max_examples=25, deadline=None)
 @given(rooted_graphs())
+# every follower at the leader: 2 and the cluster 4-5-6 hear the leader only through 2, one edge
+# in three, so lambda_min(L_f) = 0.088 and the slowest mode's time constant at k = 0.02 1/s is
+# 570 s: a fixed 3000 s horizon left 2.06 m of the 600 m start (e^-5.3)
+@example(case=({2: [1, 4, 5], 3: [1], 4: [2, 5, 6], 5: [4], 6: [4]},
+               {2: (0.0, 0.0), 3: (0.0, 0.0), 4: (0.0, 0.0), 5: (0.0, 0.0), 6: (0.0, 0.0)}, 0.0))
 def test_consensus_converges_on_any_graph_rooted_at_the_leader(case):
+    """Converges (Ren & Beard: every eigenvalue of L_f has a positive real part), as fast as the
+    graph's slowest mode allows: the horizon is the time to form up at the sprint margin plus
+    the time for the slowest mode to bring the largest start error to a hundredth of the
+    tolerance (the hundredth: room for the transient of a non-normal L_f)."""
     listens, starts, course = case
     slots = v_slots_fwd_stbd_m(starts, wing_angle_deg=60.0, spacing_m=200.0)
     v_leader = 15.0 * KNOT_MPS * np.array([math.sin(course), math.cos(course)])
+    gains, step_s, tolerance_m = FormationGains(consensus_gain_per_s=0.02), 4.0, 1.0
+    rate_per_s = slowest_decay_rate_per_s(listens, gain_per_s=gains.consensus_gain_per_s, step_s=step_s)
+    start_error_m = max(tolerance_m, *(math.dist(starts[s], slot_offset_xy_m(slots[s], course)) for s in starts))
+    duration_s = (start_error_m / (gains.max_speed_mps - float(np.hypot(*v_leader)))
+                  + math.log(100.0 * start_error_m / tolerance_m) / rate_per_s)
     run = simulate_consensus(
         leader_xy_m=(0.0, 0.0), leader_velocity_xy_mps=v_leader, followers_xy_m=starts,
-        slots_fwd_stbd_m=slots, listens_to=listens,
-        gains=FormationGains(consensus_gain_per_s=0.02), duration_s=3000.0, step_s=4.0,
+        slots_fwd_stbd_m=slots, listens_to=listens, gains=gains, duration_s=duration_s, step_s=step_s,
     )
-    assert run.max_error_m()[-1] < 1.0, (listens, {s: e[-1] for s, e in run.errors_m.items()})
+    assert run.max_error_m()[-1] < tolerance_m, (listens, duration_s, {s: e[-1] for s, e in run.errors_m.items()})
