@@ -276,9 +276,8 @@ def test_the_in_process_fleet_sends_every_peer_message_once_on_the_ideal_link(tm
     assert all(140 <= n <= 400 for n in radio["transmissions"].values()), radio["transmissions"]
     assert 4 * sent - 4 * 10 <= got <= 4 * sent  # the last step's frames are still on the air
     ages = run.metrics["radio"]["worst_peer_age_s"]
-    # the state stream's period, 0.2 s; 0.4 where the stream skips a beat (its deadline, t + 0.2,
-    # is sometimes a rounding above the step two on)
-    assert set(ages) == {"2", "3", "4", "5"} and all(0.2 - 1e-9 <= a <= 0.4 + 1e-9 for a in ages.values())
+    # the state stream's period, 0.2 s, never a skipped beat (its schedule is in whole microseconds)
+    assert set(ages) == {"2", "3", "4", "5"} and all(a == pytest.approx(0.2) for a in ages.values()), ages
 
 
 def test_the_in_process_fleet_loses_peer_messages_beyond_range(tmp_path):
