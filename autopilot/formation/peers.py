@@ -1,8 +1,16 @@
 """The peer table: the latest state heard from every other vessel, with its age (issue 5 item 1).
 
 A peer unheard for longer than a timeout is stale and leaves the formation computation until it
-is heard again. Stamps are the time of *receipt* in simulation time (the vessel's own clock), so
-ages never depend on a peer's clock.
+is heard again. Each state carries two times (issue 12): ``time_s``, the *sender's* stamp (its
+GLOBAL_POSITION_INT ``time_boot_ms``: the sender's vessel clock, which is simulation time in SITL,
+the fleet's common time, as GPS time is on real boats), and ``received_s``, when it reached this
+vessel (this vessel's clock). The age of a report is measured from the sender's stamp,
+
+    age_s = now_s - time_s,
+
+so a report that spent 0.5 s on a radio is 0.5 s old when it arrives, and a peer is
+dead-reckoned from where it *was* at ``time_s`` (:meth:`PeerState.predicted_xy_m`,
+:meth:`PeerTable.estimates`): ``xy(now) = xy + velocity * age_s``, heading unchanged.
 
 Checks (issue 11): a state stamped more than :data:`FUTURE_TOLERANCE_S` after the table's
 ``now_s`` is refused, and an entry held from such a future (the vessel's own clock went back:
@@ -46,8 +54,10 @@ class PeerState:
     xy_m: tuple[float, float]
     velocity_xy_mps: tuple[float, float]
     heading_rad: float
-    #: when it was received, simulation seconds
+    #: the sender's stamp: its vessel clock when it sent this (simulation seconds in SITL)
     time_s: float
+    #: when it reached this vessel, this vessel's clock, s (None: not recorded, e.g. a test's state)
+    received_s: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.sysid, bool) or not isinstance(self.sysid, int) or not 1 <= self.sysid <= 255:
@@ -56,18 +66,21 @@ class PeerState:
         vel = (float(self.velocity_xy_mps[0]), float(self.velocity_xy_mps[1]))
         if not all(math.isfinite(v) for v in (*xy, *vel, self.heading_rad, self.time_s)):
             raise ValueError(f"peer {self.sysid}: every field must be finite")
+        if self.received_s is not None and not math.isfinite(self.received_s):
+            raise ValueError(f"peer {self.sysid}: received_s must be finite")
         object.__setattr__(self, "xy_m", xy)
         object.__setattr__(self, "velocity_xy_mps", vel)
 
     @classmethod
     def from_course_speed(
         cls, *, sysid: int, xy_m: tuple[float, float], course_rad: float, speed_mps: float,
-        heading_rad: float | None = None, time_s: float,
+        heading_rad: float | None = None, time_s: float, received_s: float | None = None,
     ) -> "PeerState":
         """From course over ground and speed; the heading defaults to the course."""
         vel = (speed_mps * math.sin(course_rad), speed_mps * math.cos(course_rad))
         return cls(sysid=sysid, xy_m=xy_m, velocity_xy_mps=vel,
-                   heading_rad=course_rad if heading_rad is None else heading_rad, time_s=time_s)
+                   heading_rad=course_rad if heading_rad is None else heading_rad, time_s=time_s,
+                   received_s=received_s)
 
     @property
     def speed_mps(self) -> float:
@@ -78,8 +91,13 @@ class PeerState:
         """Course over ground, clockwise from north in [-pi, pi); the heading when still."""
         return course_of(*self.velocity_xy_mps) if self.speed_mps > 1e-9 else self.heading_rad
 
+    def age_s(self, now_s: float) -> float:
+        """Seconds since the sender stamped it: ``now_s - time_s`` (its time on the air included)."""
+        return now_s - self.time_s
+
     def predicted_xy_m(self, now_s: float) -> np.ndarray:
-        """Position dead-reckoned to ``now_s`` at the received velocity, local metres."""
+        """Position dead-reckoned from the sender's stamp to ``now_s`` at the reported velocity,
+        local metres: ``xy + velocity * (now_s - time_s)``."""
         dt = now_s - self.time_s
         return np.array([self.xy_m[0] + dt * self.velocity_xy_mps[0], self.xy_m[1] + dt * self.velocity_xy_mps[1]])
 
@@ -87,11 +105,14 @@ class PeerState:
 @dataclass(frozen=True, kw_only=True)
 class PeerEstimate:
     """What the table knows of one peer now: ``valid`` is False when it was never heard
-    (``state`` None, ``age_s`` inf) or its entry is older than the timeout."""
+    (``state`` None, ``age_s`` inf) or its entry is older than the timeout. ``xy_m`` the peer
+    dead-reckoned to now (local m, ``state.xy_m + state.velocity_xy_mps * age_s``; None if never
+    heard); its velocity and heading are the report's (``state``)."""
 
     valid: bool
     age_s: float
     state: PeerState | None
+    xy_m: tuple[float, float] | None = None
 
 
 class PeerTable:
@@ -127,7 +148,7 @@ class PeerTable:
         return True
 
     def age_s(self, sysid: int, now_s: float) -> float:
-        """Seconds since the peer was last heard; inf if never."""
+        """Seconds since the sender stamped the latest state held; inf if never heard."""
         held = self._latest.get(sysid)
         return math.inf if held is None else now_s - held.time_s
 
@@ -138,8 +159,13 @@ class PeerTable:
         held = self._latest.get(sysid)
         if held is None:
             return PeerEstimate(valid=False, age_s=math.inf, state=None)
-        age = now_s - held.time_s
-        return PeerEstimate(valid=age <= timeout_s, age_s=age, state=held)
+        return _estimate(held, now_s, timeout_s)
+
+    def estimates(self, now_s: float, timeout_s: float) -> dict[int, PeerEstimate]:
+        """Every peer ever heard, dead-reckoned to ``now_s``, with its validity (fresh: age <=
+        ``timeout_s``), by sysid (sorted)."""
+        _check_timeout(timeout_s)
+        return {s: _estimate(p, now_s, timeout_s) for s, p in sorted(self._latest.items())}
 
     def fresh(self, now_s: float, timeout_s: float) -> dict[int, PeerState]:
         """The entries no older than ``timeout_s``, by sysid (sorted)."""
@@ -154,6 +180,12 @@ class PeerTable:
 
     def __iter__(self) -> Iterator[int]:
         return iter(sorted(self._latest))
+
+
+def _estimate(held: PeerState, now_s: float, timeout_s: float) -> PeerEstimate:
+    age = held.age_s(now_s)
+    x, y = held.predicted_xy_m(now_s)
+    return PeerEstimate(valid=age <= timeout_s, age_s=age, state=held, xy_m=(float(x), float(y)))
 
 
 def implausible_jump(held: PeerState, new: PeerState, *, max_speed_mps: float, stale_s: float) -> bool:

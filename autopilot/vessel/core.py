@@ -23,8 +23,8 @@ What the vessel does, by link:
 - **ground stations**: the mission protocol (:mod:`autopilot.vessel.missions`), commands
   (:mod:`autopilot.vessel.commands`), parameters (:mod:`autopilot.vessel.parameters`);
   telemetry and STATUSTEXT to every ground station (:mod:`autopilot.vessel.streams`).
-- **peers**: the other vessels' GLOBAL_POSITION_INT into the :class:`PeerTable` (stamped on
-  receipt with the vessel's clock; from a sysid not in the scenario, from an address other than
+- **peers**: the other vessels' GLOBAL_POSITION_INT into the :class:`PeerTable` (dated by the
+  sender's ``time_boot_ms``, its vessel clock, with the receipt on this vessel's clock; from a sysid not in the scenario, from an address other than
   the one that peer's first message came from (:mod:`autopilot.vessel.peer_link`) or with bad
   fields counted in :attr:`VesselCore.invalid_peer_messages`; positions bounded by the table),
   this vessel's to the fleet at 5 Hz of simulation time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`).
@@ -379,10 +379,10 @@ class VesselCore:
             self.invalid_peer_messages += 1
             return
         report = decode_global_position_int(msg)
-        time_s = self.vessel_time_s(now)  # stamped on receipt, the vessel's clock
-        try:
+        time_s = self.vessel_time_s(now)  # the receipt, on this vessel's clock
+        try:  # the sender's stamp (its vessel clock: simulation time) dates the state
             self.peers.update(PeerState(sysid=src, xy_m=self.chart.local_of(report.lat_deg, report.lon_deg),
                                         velocity_xy_mps=report.vel_en_mps, heading_rad=report.course_or_heading_rad,
-                                        time_s=time_s), now_s=time_s)
+                                        time_s=report.time_s, received_s=time_s), now_s=time_s)
         except ValueError:
             self.invalid_peer_messages += 1
