@@ -73,3 +73,94 @@ def test_the_core_dates_a_peer_by_its_time_boot_ms_and_keeps_the_receipt(scenari
     assert est.state.time_s == pytest.approx(4.0) and est.state.received_s == pytest.approx(4.5)
     assert est.age_s == pytest.approx(0.5)
     assert est.xy_m == pytest.approx((-97.5, -300.0), abs=0.05)  # 2.5 m east of the report
+
+
+# ------------------------------------------------------------------------------------------------
+# the lost-leader failsafe
+# ------------------------------------------------------------------------------------------------
+from autopilot.formation.events import LeaderLost, LeaderRegained, LostLeaderAction  # noqa: E402
+from autopilot.formation.lost_leader import LostLeaderParams, LostLeaderState, lost_leader_decision  # noqa: E402
+from autopilot.mavlink.modes import Mode  # noqa: E402
+from autopilot.vessel.params import ParamError, Params  # noqa: E402
+
+
+@pytest.mark.parametrize("action", list(LostLeaderAction))
+def test_the_failsafe_fires_once_past_the_timeout_and_ends_when_the_leader_is_heard(action):
+    params = LostLeaderParams(timeout_s=5.0, action=int(action))
+    state = LostLeaderState()
+    state, event = lost_leader_decision(state, leader_age_s=5.0, following=True, now_s=10.0, params=params)
+    assert event is None and not state.lost  # exactly the timeout: not yet
+    state, event = lost_leader_decision(state, leader_age_s=5.1, following=True, now_s=10.1, params=params)
+    assert event == LeaderLost(t_s=10.1, age_s=5.1, action=action) and state.action == action
+    for age in (6.0, 60.0):  # once only
+        state, event = lost_leader_decision(state, leader_age_s=age, following=False, now_s=age + 5, params=params)
+        assert event is None and state.lost
+    state, event = lost_leader_decision(state, leader_age_s=0.3, following=False, now_s=70.0, params=params)
+    assert event == LeaderRegained(t_s=70.0, action=action) and not state.lost
+
+
+def test_the_failsafe_needs_follow_and_a_leader_once_heard():
+    params = LostLeaderParams()
+    for age, following in ((math.inf, True), (100.0, False)):
+        state, event = lost_leader_decision(LostLeaderState(), leader_age_s=age, following=following, now_s=100.0,
+                                            params=params)
+        assert event is None and not state.lost
+
+
+def test_the_failsafe_texts():
+    assert LeaderLost(t_s=12.34, age_s=5.2, action=LostLeaderAction.CONTINUE).text == \
+        "Leader lost: continuing on its route t=12.3"
+    assert LeaderLost(t_s=1.0, age_s=5.2, action=LostLeaderAction.HOLD).text == "Leader lost: holding t=1.0"
+    assert LeaderLost(t_s=1.0, age_s=5.2, action=LostLeaderAction.RTL).text == "Leader lost: RTL t=1.0"
+    assert LeaderRegained(t_s=2.0, action=LostLeaderAction.RTL).text == "Leader regained t=2.0"
+
+
+def test_the_failsafe_parameters_have_ranges_and_defaults_from_the_law():
+    params = Params.defaults()
+    assert params["FS_LDR_TIMEOUT"] == LostLeaderParams().timeout_s == 5.0
+    assert params["FS_LDR_ACTION"] == LostLeaderParams().action == 0
+    assert params.with_values({"FS_LDR_ACTION": 2, "FS_LDR_TIMEOUT": 10.0})["FS_LDR_ACTION"] == 2
+    for bad in ({"FS_LDR_ACTION": 3}, {"FS_LDR_ACTION": 1.5}, {"FS_LDR_TIMEOUT": 0.0}, {"FS_LDR_TIMEOUT": math.nan}):
+        with pytest.raises(ParamError, match=next(iter(bad))):
+            params.with_values(bad)
+
+
+def _texts(out) -> list[str]:
+    return [t.message.text for t in out.transmits if t.message.get_type() == "STATUSTEXT"]
+
+
+def _hil(time_s: float) -> mavlink.MAVLink_message:
+    from autopilot.mavlink.hil import encode_hil_state
+    mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=1)
+    return wire(encode_hil_state(mav, time_s=time_s, xy_m=(-500.0, -500.0), heading_rad=0.0, vel_xy_mps=(0.0, 1.0),
+                                 yaw_rate_radps=0.0, water_speed_mps=1.0, geo=ORIGIN), src=250)
+
+
+def _leader_report(time_s: float) -> mavlink.MAVLink_message:
+    lat, lon = ORIGIN.to_latlon_deg(-400.0, -400.0)
+    nav = NavState(time_s=time_s, xy_m=(-400.0, -400.0), lat_deg=lat, lon_deg=lon, heading_rad=0.0,
+                   vel_xy_mps=(0.0, 3.0), yaw_rate_radps=0.0, water_speed_mps=3.0)
+    return wire(global_position_int(nav, time_s=time_s), src=1)
+
+
+@pytest.mark.parametrize(("action", "mode"), [(1, Mode.HOLD), (2, Mode.RTL), (0, Mode.FOLLOW)])
+def test_a_follower_core_takes_the_action_on_simulation_time_and_comes_back_to_follow(scenario, action, mode):
+    follower = VesselCore(scenario=scenario, sysid=2, store=MemoryStore())
+    follower.start(0.0)
+    follower.parameters.params = follower.params.with_values({"FS_LDR_ACTION": action, "FS_LDR_TIMEOUT": 5.0})
+    follower.pilot.set_params(follower.params)
+    assert follower.helm.set_mode(Mode.FOLLOW) is None
+    host_s, texts = 0.0, []
+    for k in range(0, 200):  # 20 s of simulation time in 0.1-s steps; the leader silent from 5 s to 15 s
+        t_s = 0.1 * k
+        host_s += 0.01  # the host clock is irrelevant: ten times faster than simulation time
+        if not 5.0 <= t_s < 15.0 and k % 2 == 0:
+            follower.receive(Link.PEER, _leader_report(t_s), PEER_ADDR, host_s)
+        out = follower.receive(Link.SIM, _hil(t_s), SIM_ADDR, host_s)
+        texts += [(round(t_s, 1), text, follower.helm.mode) for text in _texts(out)
+                  if text.startswith("Leader")]
+    lost_t = 4.8 + 5.0  # the last report stamped 4.8 s; lost once older than 5 s: at the step after 9.8 s
+    assert [t[:2] for t in texts] == [(round(lost_t + 0.1, 1), f"Leader lost: {LostLeaderAction(action).words} "
+                                                               f"t={lost_t + 0.1:.1f}"),
+                                      (15.0, "Leader regained t=15.0")]
+    assert texts[0][2] == mode and texts[1][2] == Mode.FOLLOW and follower.helm.mode == Mode.FOLLOW

@@ -11,6 +11,8 @@ parses back (:func:`autopilot.ground.report.parse_event_text`, the one parser).
 | OBSTACLE_MARKED | the leader's chart | :class:`MarkedObstacle` | NOTICE | ``OBST x=<m> y=<m> r=<m> t=<s>`` |
 | REPLAN | the leader's chart | :class:`MarkedObstacle` (``threat``) | NOTICE | ``REPLAN x=<m> y=<m> r=<m> t=<s>`` |
 | FORMATION_LAW | a follower's fallbacks | :class:`FormationChoice` | INFO consensus, NOTICE a fallback, WARNING none | ``FOLLOW: <reason>`` |
+| LEADER_LOST | the lost-leader failsafe | :class:`LeaderLost` | CRITICAL | ``Leader lost: <continuing on its route, holding, RTL> t=<s>`` |
+| LEADER_REGAINED | the lost-leader failsafe | :class:`LeaderRegained` | INFO | ``Leader regained t=<s>`` |
 
 Every text fits a STATUSTEXT (at most 50 characters) for positions within +-100 km and times
 below 10^5 s. Positions are the local frame (x east, y north, metres), times the vessel's
@@ -41,6 +43,26 @@ class EventKind(enum.StrEnum):
     REPLAN = "replan"
     #: a follower keeps its slot with another law (consensus, or one of its fallbacks)
     FORMATION_LAW = "formation_law"
+    #: the leader's state grew older than FS_LDR_TIMEOUT: the follower took FS_LDR_ACTION ...
+    LEADER_LOST = "leader_lost"
+    #: ... and it is heard again
+    LEADER_REGAINED = "leader_regained"
+
+
+class LostLeaderAction(enum.IntEnum):
+    """FS_LDR_ACTION: what a follower does when the leader is lost
+    (:mod:`autopilot.formation.lost_leader`), with the words of its STATUSTEXT."""
+
+    #: carry on along the leader's last known route at its last speed, in FOLLOW
+    CONTINUE = 0
+    #: keep station (HOLD)
+    HOLD = 1
+    #: return to launch (RTL)
+    RTL = 2
+
+    @property
+    def words(self) -> str:
+        return {0: "continuing on its route", 1: "holding", 2: "RTL"}[self.value]
 
 
 class FormationSource(enum.Enum):
@@ -159,7 +181,38 @@ class FormationChoice:
         return statustext(self)
 
 
-FormationEvent = AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded | MarkedObstacle | FormationChoice
+@dataclass(frozen=True, kw_only=True)
+class LeaderLost:
+    """At ``t_s`` (vessel s) the leader's state was ``age_s`` old, beyond FS_LDR_TIMEOUT: the
+    follower takes ``action``."""
+
+    kind: ClassVar[EventKind] = EventKind.LEADER_LOST
+    severity: ClassVar[int] = mavlink.MAV_SEVERITY_CRITICAL
+    t_s: float
+    age_s: float
+    action: LostLeaderAction
+
+    @property
+    def text(self) -> str:
+        return statustext(self)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LeaderRegained:
+    """At ``t_s`` the leader is heard again; ``action`` the one taken when it was lost."""
+
+    kind: ClassVar[EventKind] = EventKind.LEADER_REGAINED
+    severity: ClassVar[int] = mavlink.MAV_SEVERITY_INFO
+    t_s: float
+    action: LostLeaderAction
+
+    @property
+    def text(self) -> str:
+        return statustext(self)
+
+
+FormationEvent = (AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded | MarkedObstacle | FormationChoice
+                  | LeaderLost | LeaderRegained)
 #: The events of the APF state machine (:func:`autopilot.formation.apf.step_avoidance`).
 AvoidanceEvent = AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded
 
@@ -179,6 +232,10 @@ def statustext(event: FormationEvent) -> str:
             return f"{word} x={x_m:.1f} y={y_m:.1f} r={radius_m:.0f} t={t_s:.1f}"
         case FormationChoice():
             return f"FOLLOW: {event.reason}"
+        case LeaderLost(t_s=t_s, action=action):
+            return f"Leader lost: {action.words} t={t_s:.1f}"
+        case LeaderRegained(t_s=t_s):
+            return f"Leader regained t={t_s:.1f}"
     raise TypeError(f"not a formation event: {event!r}")
 
 

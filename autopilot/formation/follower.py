@@ -7,7 +7,7 @@ peer table, the range sensor's view) and hands the set-point it returns to the h
 Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t``:
 
 1. **The leader** (:class:`LeaderEstimate`): from its peer entry when fresh (dead-reckoned from
-   its receipt to ``t``), its course over ground (heading below 0.05 m/s: the slots' rule) and
+   the sender's stamp to ``t``, so the radio's latency does not drag the slot), its course over ground (heading below 0.05 m/s: the slots' rule) and
    its rate of turn estimated from successive reports (:class:`autopilot.formation.consensus.TurnRateEstimate`);
    when it is stale, its last known state propagated along its route
    (:func:`autopilot.formation.consensus.propagate_along_route`), else straight on at its last velocity.

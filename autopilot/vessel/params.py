@@ -34,6 +34,7 @@ from types import MappingProxyType
 
 from autopilot.formation.apf import APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, PeerRepulsionParams
 from autopilot.formation.consensus import FORMATION_PARAM_NAMES, FormationGains
+from autopilot.formation.lost_leader import LOST_LEADER_PARAM_NAMES, LostLeaderParams
 from autopilot.scenario import Scenario, ScenarioError
 from autopilot.units import KNOT_MPS
 
@@ -84,6 +85,7 @@ LAW_PARAMS: tuple[tuple[type, Mapping[str, str]], ...] = (
     (FormationGains, FORMATION_PARAM_NAMES),
     (ApfParams, APF_PARAM_NAMES),
     (PeerRepulsionParams, PEER_PARAM_NAMES),
+    (LostLeaderParams, LOST_LEADER_PARAM_NAMES),
 )
 
 
@@ -207,6 +209,14 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
               description="a peer unheard this long (vessel clock) is stale"),
     ParamSpec(name="FS_GCS_ACTION", unit="enum", min_value=0, max_value=1, default=0, integer=True,
               description="GCS failsafe: 0 carry on with the mission, 1 HOLD"),
+    # -- the lost-leader failsafe (issue 12): LostLeaderParams's fields and defaults ----------
+    ParamSpec(name="FS_LDR_TIMEOUT", unit="s", min_value=1.0, max_value=600.0, default=_LAW_DEFAULT["FS_LDR_TIMEOUT"],
+              description="lost-leader failsafe: the leader's state older than this (vessel clock, from "
+                          "its stamp) is lost: FS_LDR_ACTION, s"),
+    ParamSpec(name="FS_LDR_ACTION", unit="enum", min_value=0, max_value=2, default=_LAW_DEFAULT["FS_LDR_ACTION"],
+              integer=True,
+              description="lost-leader failsafe: 0 carry on along the leader's last route at its last "
+                          "speed (FOLLOW), 1 HOLD, 2 RTL; back to FOLLOW when it is heard again"),
     ParamSpec(name="SYSID_MYGCS", unit="sysid", min_value=1, max_value=255, default=255, integer=True,
               description="the ground station's system id: commands come from it or from the ground side's "
                           "245-255, others are DENIED (ArduPilot's SYSID_MYGCS)"),

@@ -15,7 +15,10 @@ Per navigation state (:meth:`Pilot.step`):
    (:attr:`Pilot.planning_chart`); a threat to the route asks the helm to re-plan
    (:meth:`Helm.request_replan`), the old route kept at half speed meanwhile; otherwise its pace
    (:meth:`Leader.cruise_speed_mps`);
-4. the helm's rudder and throttle, its events and the formation's as STATUSTEXT events: the
+4. a follower's lost-leader failsafe (:mod:`autopilot.formation.lost_leader`), first: the
+   leader's state older than ``FS_LDR_TIMEOUT`` (vessel clock) in FOLLOW takes
+   ``FS_LDR_ACTION`` (HOLD and RTL through the helm's modes); heard again, back to FOLLOW;
+5. the helm's rudder and throttle, its events and the formation's as STATUSTEXT events: the
    formation's typed events (:mod:`autopilot.formation.events`) travel as :class:`FormationStatus`,
    read like a :class:`HelmEvent` of kind "text", formatted only when the text is asked for.
 """
@@ -32,6 +35,7 @@ from autopilot.navigation.helm import Helm, HelmEvent, HelmOutput
 from autopilot.state import NavState, SectorScan
 from autopilot.formation.leader import REPLAN_SPEED_FRACTION, Leader
 from autopilot.formation.lookout import Lookout
+from autopilot.formation.lost_leader import LostLeaderAction, LostLeaderParams, LostLeaderState, lost_leader_decision
 from autopilot.mavlink.modes import Mode
 from autopilot.vessel.params import Params
 from autopilot.formation.peers import PeerTable
@@ -70,6 +74,7 @@ class Pilot:
     #: the follower's latest slot error, m (None: not following, or no leader estimate)
     slot_error_m: float | None = None
     _was_following: bool = field(default=False)
+    lost_leader: LostLeaderState = field(default_factory=LostLeaderState)
 
     @classmethod
     def for_vessel(cls, scenario: Scenario, *, sysid: int, params: Params, helm: Helm,
@@ -101,12 +106,32 @@ class Pilot:
             if part is not None:
                 part.set_params(params)
 
+    def _watch_leader(self, nav: NavState) -> list[HelmEvent | FormationStatus]:
+        """Step 4 of the module's list: the failsafe's decision, its action and its STATUSTEXT."""
+        follower = self.follower
+        taken = self.lost_leader.action
+        self.lost_leader, event = lost_leader_decision(
+            self.lost_leader, leader_age_s=self.peers.age_s(follower.leader_sysid, nav.time_s),
+            following=self.helm.mode == Mode.FOLLOW, now_s=nav.time_s,
+            params=LostLeaderParams.from_params(self.helm.params))
+        if event is None:
+            return []
+        target = None
+        if self.lost_leader.lost:
+            target = {LostLeaderAction.HOLD: Mode.HOLD, LostLeaderAction.RTL: Mode.RTL}.get(self.lost_leader.action)
+        elif taken in (LostLeaderAction.HOLD, LostLeaderAction.RTL) and self.helm.mode == Mode[taken.name]:
+            target = Mode.FOLLOW  # still in the failsafe's mode: nobody chose another meanwhile
+        events: list[HelmEvent | FormationStatus] = [FormationStatus(event)]
+        if target is not None and self.helm.set_mode(target) is None:
+            events.append(HelmEvent(kind="mode", text=target.name))
+        return events
+
     def step(self, nav: NavState, scan: SectorScan | None) -> HelmOutput:
         """Rudder, throttle and events for this navigation state (see the module's list)."""
         params = self.helm.params
+        events: list[HelmEvent | FormationStatus] = self._watch_leader(nav) if self.follower is not None else []
         mode = self.helm.mode
         fresh = self.peers.fresh(nav.time_s, params["PEER_TIMEOUT_S"])
-        events: list[HelmEvent | FormationStatus] = []
         follow = cruise = None
         following = self.follower is not None and mode == Mode.FOLLOW
         if following and not self._was_following:
