@@ -164,3 +164,13 @@ def test_a_follower_core_takes_the_action_on_simulation_time_and_comes_back_to_f
                                                                f"t={lost_t + 0.1:.1f}"),
                                       (15.0, "Leader regained t=15.0")]
     assert texts[0][2] == mode and texts[1][2] == Mode.FOLLOW and follower.helm.mode == Mode.FOLLOW
+
+
+def test_the_ground_report_parses_the_failsafe_texts_back():
+    from autopilot.formation.events import EventKind
+    from autopilot.ground.report import parse_event_text
+    for action in LostLeaderAction:
+        parsed = parse_event_text(LeaderLost(t_s=9.9, age_s=5.1, action=action).text)
+        assert (parsed.kind, parsed.action, parsed.t_s) == (EventKind.LEADER_LOST, action.words, 9.9)
+    parsed = parse_event_text(LeaderRegained(t_s=15.0, action=LostLeaderAction.HOLD).text)
+    assert (parsed.kind, parsed.t_s) == (EventKind.LEADER_REGAINED, 15.0)

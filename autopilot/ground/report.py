@@ -11,6 +11,9 @@ pictures, from what the simulator wrote (``trajectory.csv``, ``sim-events.jsonl`
     VOBST x=<x_m> y=<y_m> [anything]    it added a virtual obstacle at (x_m, y_m)
     REPLAN x=<x_m> y=<y_m> [anything]   the leader found an obstacle about (x_m, y_m) that
                                         threatens its route, and re-plans round it
+    Leader lost: <action> [anything]    the follower's lost-leader failsafe took <action>
+                                        ("continuing on its route", "holding", "RTL")
+    Leader regained [anything]          ... and the leader is heard again
 
 Each may carry ``t=<seconds>`` (the vessel's simulation time of the event) among its words;
 without it the event's time is the vessel's latest ``time_boot_ms`` when the STATUSTEXT arrived.
@@ -60,6 +63,7 @@ _T_WORD = re.compile(rf"(?:^|\s)t=({_NUMBER})(?:\s|$)")
 _AVOID = re.compile(r"^AVOID (enter|leave)\b")
 _VOBST = re.compile(rf"^VOBST x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
 _REPLAN = re.compile(rf"^REPLAN x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
+_LEADER = re.compile(r"^Leader (?:lost: (continuing on its route|holding|RTL)|(regained))\b")
 _HUMAN_ENTER = re.compile(r"^avoidance entered\b")
 _HUMAN_LEAVE = re.compile(r"^avoidance left\b")
 _HUMAN_VOBST = re.compile(rf"^virtual obstacle\b.*\(\s*({_NUMBER})\s*,\s*({_NUMBER})\s*\)")
@@ -69,11 +73,13 @@ _HUMAN_VOBST = re.compile(rf"^virtual obstacle\b.*\(\s*({_NUMBER})\s*,\s*({_NUMB
 class FormationEvent:
     """A parsed formation STATUSTEXT: ``kind`` is :attr:`EventKind.AVOIDANCE_ENTERED`, :attr:`EventKind.AVOIDANCE_LEFT`,
     :attr:`EventKind.VIRTUAL_OBSTACLE` or :attr:`EventKind.REPLAN`; ``xy_m`` the virtual obstacle or the obstacle
-    re-planned round (local metres); ``t_s`` the time the text carries, if any."""
+    re-planned round (local metres); ``t_s`` the time the text carries, if any; :attr:`EventKind.LEADER_LOST`
+    carries the failsafe's ``action`` (its words), :attr:`EventKind.LEADER_REGAINED` none."""
 
     kind: EventKind
     xy_m: tuple[float, float] | None = None
     t_s: float | None = None
+    action: str | None = None
 
 
 def parse_event_text(text: str) -> FormationEvent | None:
@@ -88,6 +94,10 @@ def parse_event_text(text: str) -> FormationEvent | None:
         return FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
     if m := _REPLAN.match(text):
         return FormationEvent(kind=EventKind.REPLAN, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
+    if m := _LEADER.match(text):
+        if m.group(2):
+            return FormationEvent(kind=EventKind.LEADER_REGAINED, t_s=t_s)
+        return FormationEvent(kind=EventKind.LEADER_LOST, action=m.group(1), t_s=t_s)
     if _HUMAN_ENTER.match(text):
         return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, t_s=t_s)
     if _HUMAN_LEAVE.match(text):
