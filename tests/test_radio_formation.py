@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -174,3 +175,31 @@ def test_the_ground_report_parses_the_failsafe_texts_back():
         assert (parsed.kind, parsed.action, parsed.t_s) == (EventKind.LEADER_LOST, action.words, 9.9)
     parsed = parse_event_text(LeaderRegained(t_s=15.0, action=LostLeaderAction.HOLD).text)
     assert (parsed.kind, parsed.t_s) == (EventKind.LEADER_REGAINED, 15.0)
+
+
+# ------------------------------------------------------------------------------------------------
+# fleet-mates are never obstacles: the mask grows with the report's age
+# ------------------------------------------------------------------------------------------------
+from autopilot.formation.lookout import (  # noqa: E402
+    PEER_MASK_GROWTH_MPS, PEER_MASK_HORIZON_S, PEER_MASK_MAX_M, peer_mask_m, without_peers,
+)
+
+
+def test_the_peer_mask_grows_with_the_reports_age_and_is_bounded():
+    assert peer_mask_m(0.0, base_m=30.0) == 30.0
+    assert peer_mask_m(-0.3, base_m=30.0) == 30.0
+    assert peer_mask_m(2.0, base_m=30.0) == pytest.approx(30.0 + 2.0 * PEER_MASK_GROWTH_MPS)
+    assert peer_mask_m(6.7, base_m=30.0) == pytest.approx(30.0 + 6.7 * 4.0)  # a 6-s outage plus latency: 56.8 m
+    assert peer_mask_m(PEER_MASK_HORIZON_S, base_m=30.0) == PEER_MASK_MAX_M
+    assert peer_mask_m(PEER_MASK_HORIZON_S + 0.1, base_m=30.0) == 0.0
+    assert peer_mask_m(math.inf, base_m=30.0) == 0.0
+
+
+def test_a_late_report_still_masks_the_fleet_mates_hull():
+    """A peer at 5 m/s east reported 6 s ago at x = 100: its hull is now about x = 130. Dead
+    reckoning puts it there; the mask of 30 + 24 m also covers a turn it may have made."""
+    hull_returns = np.array([[122.5, 0.0], [130.0, 7.5], [124.0, -30.0]])  # the last: 30 m off the line
+    est_xy = (100.0 + 5.0 * 6.0, 0.0)
+    assert len(without_peers(hull_returns, [est_xy], mask_m=[peer_mask_m(6.0, base_m=30.0)])) == 0
+    assert len(without_peers(hull_returns, [est_xy], mask_m=[30.0])) == 1  # the fixed mask misses it
+    assert len(without_peers(hull_returns, [(100.0, 0.0)], mask_m=[30.0])) == 2  # nor dead reckoning: two

@@ -3,9 +3,25 @@ formation laws, with the other vessels taken out (issue 5 items 5 and 7).
 
 The range sensor (OBSTACLE_DISTANCE, decoded by :func:`autopilot.mavlink.hil.decode_obstacle_distance`
 into metres) also sees the other vessels' hulls. Those are peers, not obstacles: every return
-within ``peer_mask_m`` of a fresh peer's position (dead-reckoned to the scan's time) is dropped
-before anything else looks at the returns, for the leader and the followers alike (peers keep
-apart by :func:`autopilot.formation.apf.peer_repulsion` instead).
+within the mask of a peer's position (dead-reckoned from its report's stamp to the scan's
+time) is dropped before anything else looks at the returns, for the leader and the followers
+alike (peers keep apart by :func:`autopilot.formation.apf.peer_repulsion` instead).
+
+**Fleet-mates are never obstacles** (issue 12): over a radio a report is late, and the peer
+has moved since, so the mask grows with the report's age a (:func:`peer_mask_m`):
+
+    mask(a) = min(PEER_MASK_M + PEER_MASK_GROWTH_MPS * a, PEER_MASK_MAX_M)   for a <= PEER_MASK_HORIZON_S
+
+and no mask beyond the horizon. The numbers: ``PEER_MASK_M`` (parameter, 30 m) is the hull's
+collision radius (7.5 m) plus the sensor's quantisation (two 5-degree sectors at 200 m are 17 m
+apart) and position noise; the growth, 4 m/s, bounds the dead-reckoning error of a vessel that
+changes its velocity while its report is on the air: a full-rudder turn at 15 kn (45 m radius,
+v^2/R = 1.3 m/s^2) is off its straight dead-reckoned line by a t^2/2 = 23 m after 6 s, under
+4 m/s * 6 s = 24 m; a sprint from 15 to 25 kn (surge time constant 4 s) by less; the bound,
+75 m, is reached after 11 s (more than a 6-s outage plus latency) and stays well under the
+formation's 200 m spacing and the 200 m sensing range, so a mask never hides the sector where
+another vessel or an island is; beyond 15 s the dead-reckoned position means little and the
+peer is no longer masked (its hull is then an obstacle, as it would be for a vessel never heard).
 
 Pipeline (:meth:`Lookout.view`):
 
@@ -36,6 +52,12 @@ from autopilot.state import SectorScan
 
 #: A scan older than this (simulation seconds) than the navigation state shows nothing.
 SCAN_TIMEOUT_S = 0.5
+#: Growth of a peer's mask with its report's age, m/s (see the module's docstring).
+PEER_MASK_GROWTH_MPS = 4.0
+#: The largest peer mask, m.
+PEER_MASK_MAX_M = 75.0
+#: A peer report older than this masks nothing, s.
+PEER_MASK_HORIZON_S = 15.0
 #: Returns closer than this to each other belong to one object, m (two 5-degree sectors at 200 m
 #: are 17 m apart; distinct obstacles in the scenarios are hundreds of metres apart).
 CLUSTER_LINK_M = 30.0
@@ -56,13 +78,25 @@ class Obstacles:
         return len(self.xy_m)
 
 
-def without_peers(points_xy_m: np.ndarray, peers_xy_m: Sequence[Sequence[float]], *, mask_m: float) -> np.ndarray:
-    """The points (N x 2) farther than ``mask_m`` from every peer position (M x 2), metres."""
-    if len(points_xy_m) == 0 or len(peers_xy_m) == 0 or mask_m <= 0.0:
+def peer_mask_m(age_s: float, *, base_m: float) -> float:
+    """The mask round a peer whose report is ``age_s`` old (its stamp to now), m:
+    ``min(base_m + PEER_MASK_GROWTH_MPS * age_s, max(PEER_MASK_MAX_M, base_m))`` up to
+    :data:`PEER_MASK_HORIZON_S`, 0 beyond (a negative age, a stamp slightly ahead, counts as 0)."""
+    if not age_s <= PEER_MASK_HORIZON_S:
+        return 0.0
+    return min(base_m + PEER_MASK_GROWTH_MPS * max(age_s, 0.0), max(PEER_MASK_MAX_M, base_m))
+
+
+def without_peers(points_xy_m: np.ndarray, peers_xy_m: Sequence[Sequence[float]], *,
+                  mask_m: float | Sequence[float]) -> np.ndarray:
+    """The points (N x 2) farther than the mask from every peer position (M x 2), metres;
+    ``mask_m`` one radius for all, or one per peer."""
+    if len(points_xy_m) == 0 or len(peers_xy_m) == 0:
         return points_xy_m
     peers = np.asarray(peers_xy_m, dtype=float).reshape(-1, 2)
+    masks = np.broadcast_to(np.asarray(mask_m, dtype=float), (len(peers),))
     gap = np.hypot(points_xy_m[:, None, 0] - peers[None, :, 0], points_xy_m[:, None, 1] - peers[None, :, 1])
-    return points_xy_m[(gap > mask_m).all(axis=1)]
+    return points_xy_m[(gap > masks[None, :]).all(axis=1)]
 
 
 @dataclass(kw_only=True)
@@ -74,8 +108,10 @@ class Lookout:
     peer_mask_m: float
 
     def view(self, scan: SectorScan | None, *, time_s: float, own_xy_m: tuple[float, float], heading_rad: float,
-             peers_xy_m: Sequence[Sequence[float]]) -> Obstacles:
-        """What is around the vessel at ``time_s`` (see the module's pipeline)."""
+             peers_xy_m: Sequence[Sequence[float]], peers_age_s: Sequence[float] | None = None) -> Obstacles:
+        """What is around the vessel at ``time_s`` (see the module's pipeline): ``peers_xy_m``
+        the peers dead-reckoned to ``time_s``, ``peers_age_s`` their reports' ages (None: all
+        just stamped), which size their masks (:func:`peer_mask_m`)."""
         fresh = scan is not None and abs(time_s - scan.time_s) <= SCAN_TIMEOUT_S
         returns = np.zeros((0, 2))
         if fresh:
@@ -83,7 +119,9 @@ class Lookout:
                                         angle_offset_deg=scan.angle_offset_deg, max_range_m=scan.max_range_m,
                                         own_xy_m=own_xy_m, frame_north_aligned=scan.north_aligned,
                                         heading_rad=heading_rad)
-            returns = without_peers(returns, peers_xy_m, mask_m=self.peer_mask_m)
+            ages = [0.0] * len(peers_xy_m) if peers_age_s is None else peers_age_s
+            returns = without_peers(returns, peers_xy_m,
+                                    mask_m=[peer_mask_m(a, base_m=self.peer_mask_m) for a in ages])
         points = returns[nearest_per_cluster(returns, own_xy_m=own_xy_m, link_m=CLUSTER_LINK_M)] if len(returns) \
             else returns
         radii = np.zeros(len(points))

@@ -8,7 +8,8 @@ sockets, no clock of its own, so the same object flies a vessel process
 
 Per navigation state (:meth:`Pilot.step`):
 
-1. the lookout's view at the state's time, the fresh peers dead-reckoned to it taken out;
+1. the lookout's view at the state's time, the peers dead-reckoned to it taken out (each within
+   a mask that grows with its report's age, :func:`autopilot.formation.lookout.peer_mask_m`);
 2. a follower in FOLLOW: :meth:`Follower.step` gives the helm its set-point (None: keep station),
    its slot error (:attr:`Pilot.slot_error_m`, for NAMED_VALUE_FLOAT ``SLOT_ERR``) and events;
 3. the leader in AUTO on a route: :meth:`Leader.look` marks what its sensor found on its chart
@@ -131,7 +132,6 @@ class Pilot:
         params = self.helm.params
         events: list[HelmEvent | FormationStatus] = self._watch_leader(nav) if self.follower is not None else []
         mode = self.helm.mode
-        fresh = self.peers.fresh(nav.time_s, params["PEER_TIMEOUT_S"])
         follow = cruise = None
         following = self.follower is not None and mode == Mode.FOLLOW
         if following and not self._was_following:
@@ -140,8 +140,10 @@ class Pilot:
         leading = self.leader is not None and mode == Mode.AUTO and self.helm.route_xy_m is not None
         self.slot_error_m = None
         if following or leading:
+            # every peer heard, fresh or not: the lookout sizes each mask by the report's age
+            heard = self.peers.estimates(nav.time_s, params["PEER_TIMEOUT_S"]).values()
             obstacles = self.lookout.view(scan, time_s=nav.time_s, own_xy_m=nav.xy_m, heading_rad=nav.heading_rad,
-                                          peers_xy_m=[p.predicted_xy_m(nav.time_s) for p in fresh.values()])
+                                          peers_xy_m=[e.xy_m for e in heard], peers_age_s=[e.age_s for e in heard])
             if following:
                 out = self.follower.step(nav=nav, peers=self.peers, obstacles=obstacles)
                 follow, self.slot_error_m = out.setpoint, out.slot_error_m
