@@ -3,6 +3,7 @@ dead-reckoned to now, with analytic expectations."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -203,3 +204,70 @@ def test_a_late_report_still_masks_the_fleet_mates_hull():
     assert len(without_peers(hull_returns, [est_xy], mask_m=[peer_mask_m(6.0, base_m=30.0)])) == 0
     assert len(without_peers(hull_returns, [est_xy], mask_m=[30.0])) == 1  # the fixed mask misses it
     assert len(without_peers(hull_returns, [(100.0, 0.0)], mask_m=[30.0])) == 2  # nor dead reckoning: two
+
+
+# ------------------------------------------------------------------------------------------------
+# the report: each episode's cause, formation_rms_error_m
+# ------------------------------------------------------------------------------------------------
+from autopilot.ground.formation_metrics import episode_cause, first_convergence_s, formation_rms_error_m  # noqa: E402
+from autopilot.ground.report import Episode, Track, build_metrics  # noqa: E402
+
+
+def _track(sysid, t, xy=None, err=None) -> Track:
+    t = np.asarray(t, float)
+    xy = np.zeros((len(t), 2)) if xy is None else np.asarray(xy, float)
+    err = np.full(len(t), math.nan) if err is None else np.asarray(err, float)
+    return Track(sysid=sysid, t_s=t, xy_m=xy, course_deg=np.zeros(len(t)), speed_mps=np.zeros(len(t)),
+                 slot_error_m=err, modes=("FOLLOW",) * len(t))
+
+
+def test_the_rms_slot_error_counts_from_the_first_convergence_outside_the_episodes():
+    t = np.arange(7.0)
+    tracks = {2: _track(2, t, err=[50, 30, 10, 3, 4, 3, 4]), 3: _track(3, t, err=[40, 15, 5, 4, 3, 4, 3])}
+    episodes = [Episode(sysid=2, start_s=3.0, end_s=4.0)]
+    assert first_convergence_s(tracks, followers=[2, 3], tolerance_m=20.0, episodes=episodes) == 2.0
+    # from t = 2: follower 2's 10, 3, 4 (3 and 4 s are its episode's) and follower 3's 5, 4, 3, 4, 3
+    expected = math.sqrt((100 + 9 + 16 + 25 + 16 + 9 + 16 + 9) / 8)
+    assert formation_rms_error_m(tracks, followers=[2, 3], tolerance_m=20.0, episodes=episodes) == \
+        pytest.approx(expected) == pytest.approx(5.0)
+    # an episode excuses a follower out of tolerance: converged at t = 1 then
+    assert first_convergence_s(tracks, followers=[2, 3], tolerance_m=20.0,
+                               episodes=[Episode(sysid=2, start_s=0.5, end_s=1.5)]) == 1.0
+    never = {2: _track(2, t, err=[50] * 7), 3: tracks[3]}
+    assert formation_rms_error_m(never, followers=[2, 3], tolerance_m=20.0, episodes=[]) is None
+
+
+@pytest.fixture(scope="module")
+def obstacle_scenario(tmp_path_factory):
+    extra = "[[obstacles]]\nxy_m = [-800.0, 0.0]\ncollision_radius_m = 50.0\n"
+    return load_scenario(write_chart_scenario(tmp_path_factory.mktemp("causes"), extra))
+
+
+def test_each_episode_is_classified_by_the_nearest_thing_in_sensor_range(obstacle_scenario):
+    """Obstacle at (-800, 0), r 50; land x 200..600, y 200..600; sensing range 200 m."""
+    assert obstacle_scenario.sensing.range_m == 200.0
+    t = [10.0, 20.0, 30.0, 40.0]
+    follower = _track(2, t, xy=[(-800.0, -200.0), (-800.0, -200.0), (100.0, 300.0), (-900.0, -900.0)])
+    leader = _track(1, t, xy=[(-800.0, -300.0), (-500.0, -500.0), (-500.0, -500.0), (-500.0, -500.0)])
+    tracks = {1: leader, 2: follower}
+    causes = [episode_cause(scenario=obstacle_scenario, tracks=tracks, sysid=2, start_s=s)
+              for s in (10.0, 25.0, 30.5, 45.0)]
+    # 10 s: the leader's hull 92.5 m off, the obstacle's edge 150 m; 25 s: the sample of 20 s,
+    # the leader 424 m away; 30.5 s: land 100 m east; 45 s: nothing within 200 m
+    assert causes == ["fleet_mate", "obstacle", "land", "none"]
+
+
+def test_metrics_json_has_the_causes_the_fleet_mate_count_and_the_rms_error(obstacle_scenario, tmp_path):
+    rows = ["t_s,sysid,x_m,y_m,course_deg,speed_mps,slot_error_m,mode"]
+    for k in range(6):
+        rows.append(f"{k:.1f},1,-800.0,-300.0,0,0,,AUTO")
+        rows.append(f"{k:.1f},2,-800.0,-200.0,0,0,{[30, 4, 4, 4, 3, 3][k]},FOLLOW")
+    (tmp_path / "trajectory.csv").write_text("\n".join(rows) + "\n", encoding="utf-8")
+    events = [{"sysid": 2, "t_s": 2.0, "text": "AVOID enter t=2.0 obstacle 92 m"},
+              {"sysid": 2, "t_s": 3.0, "text": "AVOID leave t=3.0 after 1 s"}]
+    (tmp_path / "gcs-events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events), encoding="utf-8")
+    m = build_metrics(scenario=obstacle_scenario, out_dir=tmp_path, completed=True, wall_time_s=1.0,
+                      leader_path={})
+    assert m["avoidance"] == [{"sysid": 2, "start_s": 2.0, "end_s": 3.0, "cause": "fleet_mate"}]
+    assert m["avoidance_fleet_mate"] == 1
+    assert m["formation_rms_error_m"] == pytest.approx(math.sqrt((16 + 9 + 9) / 3))  # t = 1, 4, 5

@@ -154,7 +154,8 @@ def test_metrics_from_the_simulators_files(write_scenario, tmp_path):
         "collisions": [{"sysid": 2, "with": "obstacle 1", "t_s": 55.5}],
         "min_obstacle_clearance_m": 12.5, "min_vessel_separation_m": 140.0,
         "formation_converged_s": 30.0, "formation_error_final_m": {"2": 8.0},
-        "avoidance": [{"sysid": 2, "start_s": 50.0, "end_s": 70.0}],
+        "avoidance": [{"sysid": 2, "start_s": 50.0, "end_s": 70.0, "cause": "obstacle"}],  # its edge 154 m, the leader 166 m
+        "avoidance_fleet_mate": 0, "formation_rms_error_m": 8.0,
         "virtual_obstacles": [{"sysid": 2, "t_s": 60.0, "xy_m": [480.0, 160.0]}],
         "leader_path": {"planner": "direct", "length_m": 1000.0, "min_clearance_m": None,
                         "plan_time_s": m["leader_path"]["plan_time_s"]},

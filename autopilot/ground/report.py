@@ -24,6 +24,10 @@ The vessels write exactly these (:mod:`autopilot.formation.events`:
 read, for logs of earlier runs. Re-plans are not in ``metrics.json`` (its keys, README
 "Running a fleet", have none for them); :func:`replans` lists them.
 
+**avoidance** entries carry their ``cause`` and **avoidance_fleet_mate** counts those caused by
+a fleet-mate; **formation_rms_error_m** is the followers' RMS slot error after their first
+convergence (:mod:`autopilot.ground.formation_metrics`, issue 12).
+
 **formation_converged_s**: the first time after which every follower stays within
 ``formation.tolerance_m`` of its slot until the end, not counting the samples inside that
 follower's own avoidance episodes; ``null`` if the last sample of some follower is out of
@@ -46,6 +50,9 @@ from typing import Any
 import numpy as np
 
 from autopilot.formation.events import EventKind
+from autopilot.ground.formation_metrics import (
+    episode_cause, formation_rms_error_m, min_obstacle_clearance_m, min_vessel_separation_m,
+)
 from autopilot.scenario import Scenario
 
 TRAJECTORY_FILE = "trajectory.csv"
@@ -309,6 +316,7 @@ def build_metrics(
         track = tracks.get(s)
         errors = track.slot_error_m[np.isfinite(track.slot_error_m)] if track is not None else np.array([])
         final_errors[str(s)] = float(errors[-1]) if len(errors) else None
+    causes = [episode_cause(scenario=scenario, tracks=tracks, sysid=ep.sysid, start_s=ep.start_s) for ep in episodes]
     collisions = [{"sysid": int(e["sysid"]), "with": str(e["with"]), "t_s": float(e["t_s"])}
                   for e in sim_events if e.get("kind") == "collision"]
     metrics = {
@@ -319,12 +327,15 @@ def build_metrics(
         "realtime_factor": sim_time_s / wall_time_s if wall_time_s > 0 else None,
         "collisions": collisions,
         "min_obstacle_clearance_m": _finite(summary.get("min_obstacle_clearance_m",
-                                                        _min_obstacle_clearance_m(scenario, tracks))),
-        "min_vessel_separation_m": _finite(summary.get("min_vessel_separation_m", _min_separation_m(tracks))),
+                                                        min_obstacle_clearance_m(scenario, tracks))),
+        "min_vessel_separation_m": _finite(summary.get("min_vessel_separation_m", min_vessel_separation_m(tracks))),
         "formation_converged_s": formation_converged_s(
             tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m, episodes=episodes),
         "formation_error_final_m": final_errors,
-        "avoidance": [ep.as_dict() for ep in episodes],
+        "avoidance": [{**ep.as_dict(), "cause": c} for ep, c in zip(episodes, causes)],
+        "avoidance_fleet_mate": causes.count("fleet_mate"),
+        "formation_rms_error_m": formation_rms_error_m(
+            tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m, episodes=episodes),
         "virtual_obstacles": virtual_obstacles(gcs_events),
         "leader_path": dict(leader_path) if leader_path is not None else leader_path_metrics(scenario),
     }
@@ -351,32 +362,6 @@ def _finite(value: Any) -> float | None:
         return None
     value = float(value)
     return value if math.isfinite(value) else None
-
-
-def _min_separation_m(tracks: Mapping[int, Track]) -> float:
-    """Least centre-to-centre distance between two vessels at a common sample time."""
-    best = math.inf
-    ids = sorted(tracks)
-    for i, a in enumerate(ids):
-        for b in ids[i + 1:]:
-            ta, tb = tracks[a], tracks[b]
-            common, ia, ib = np.intersect1d(ta.t_s, tb.t_s, return_indices=True)
-            if len(common):
-                best = min(best, float(np.hypot(*(ta.xy_m[ia] - tb.xy_m[ib]).T).min()))
-    return best
-
-
-def _min_obstacle_clearance_m(scenario: Scenario, tracks: Mapping[int, Track]) -> float:
-    """Least distance from a sampled vessel position to an obstacle's edge or to land."""
-    best = math.inf
-    for track in tracks.values():
-        if not len(track.t_s):
-            continue
-        for o in scenario.obstacles:
-            gap = np.hypot(*(track.xy_m - np.asarray(o.xy_m)).T) - o.collision_radius_m
-            best = min(best, float(gap.min()))
-        best = min(best, float(scenario.chart.clearance_m(track.xy_m).min()))
-    return best
 
 
 # ------------------------------------------------------------------------------------------------
@@ -500,7 +485,7 @@ def write_report(
     write_metrics(out_dir / METRICS_FILE, metrics)
     if plots and (out_dir / TRAJECTORY_FILE).exists():
         tracks = read_trajectory(out_dir / TRAJECTORY_FILE)
-        episodes = [Episode(**ep) for ep in metrics["avoidance"]]
+        episodes = [Episode(sysid=ep["sysid"], start_s=ep["start_s"], end_s=ep["end_s"]) for ep in metrics["avoidance"]]
         draw_trajectory(out_dir / TRAJECTORY_PICTURE, scenario=scenario, tracks=tracks,
                         virtual_obstacles_xy_m=[v["xy_m"] for v in metrics["virtual_obstacles"]])
         draw_formation_error(out_dir / FORMATION_ERROR_PICTURE, scenario=scenario, tracks=tracks,

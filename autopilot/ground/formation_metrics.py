@@ -1,0 +1,145 @@
+"""The run's figures from the simulator's ground truth (trajectory.csv's tracks, the scenario's
+obstacles and chart) for ``metrics.json``: the least separation and clearance, what caused each
+avoidance episode, and the RMS slot error once in formation (issue 12).
+
+**Least separation** (:func:`min_vessel_separation_m`): centre to centre between two vessels at
+a common sample time. **Least clearance** (:func:`min_obstacle_clearance_m`): from a sampled
+position to an obstacle's edge or to land.
+
+**The cause of an episode** (:func:`episode_cause`): at the episode's start, the follower's
+position in trajectory.csv (its last sample at or before the start; the first sample if none)
+and the nearest thing within the range sensor's reach (``sensing.range_m``) by the distance a
+range sensor measures, to the nearest edge:
+
+- a **fleet-mate**: another vessel's position at the same time (its last sample at or before
+  it), distance centre to centre less :data:`HULL_RADIUS_M`;
+- an **obstacle**: ``|p - centre| - collision_radius_m`` of the scenario's obstacles;
+- **land**: the chart's clearance (:meth:`autopilot.navigation.chart.Chart.clearance_m`).
+
+The cause is ``"fleet_mate"``, ``"obstacle"`` or ``"land"``, whichever is nearest, or
+``"none"`` if nothing is in range (the episode was started by something no longer there, or
+beyond the sensor's reach by the sampling). An episode caused by a fleet-mate is a follower
+that took a fleet-mate's hull for an unknown obstacle: ``avoidance_fleet_mate`` in
+metrics.json counts them (it should be 0: the lookout masks fleet-mates).
+
+**formation_rms_error_m** (:func:`formation_rms_error_m`): the first convergence t0 is the
+first sample time at which every follower is within ``formation.tolerance_m`` of its slot or
+inside one of its avoidance episodes; then
+
+    rms = sqrt( mean over followers' samples with t >= t0, outside their episodes, of e^2 )
+
+with e the slot error of trajectory.csv (the simulator's ground truth). None if the followers
+never converged (or there is no follower, or no sample to average).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from autopilot.scenario import Scenario
+
+if TYPE_CHECKING:
+    from autopilot.ground.report import Episode, Track
+
+#: A vessel's hull radius for the sensor's distance to a fleet-mate's edge, m (the simulator's
+#: hull collision circle, half of its 15 m length).
+HULL_RADIUS_M = 7.5
+#: The causes an episode may have.
+CAUSES = ("fleet_mate", "obstacle", "land", "none")
+
+
+def _index_at(t_s: np.ndarray, time_s: float) -> int:
+    """The last sample at or before ``time_s`` (the first if none)."""
+    return max(int(np.searchsorted(t_s, time_s, side="right")) - 1, 0)
+
+
+def _obstacle_edges_m(scenario: Scenario, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For positions (N x 2): the distance to the nearest obstacle's edge (inf without any) and
+    the chart's clearance (land), m."""
+    obstacle = np.full(len(xy_m), math.inf)
+    for o in scenario.obstacles:
+        obstacle = np.minimum(obstacle, np.hypot(*(xy_m - np.asarray(o.xy_m)).T) - o.collision_radius_m)
+    return obstacle, np.asarray(scenario.chart.clearance_m(xy_m), dtype=float)
+
+
+def min_vessel_separation_m(tracks: Mapping[int, Track]) -> float:
+    """Least centre-to-centre distance between two vessels at a common sample time, m (inf: fewer than two)."""
+    best = math.inf
+    ids = sorted(tracks)
+    for i, a in enumerate(ids):
+        for b in ids[i + 1:]:
+            ta, tb = tracks[a], tracks[b]
+            common, ia, ib = np.intersect1d(ta.t_s, tb.t_s, return_indices=True)
+            if len(common):
+                best = min(best, float(np.hypot(*(ta.xy_m[ia] - tb.xy_m[ib]).T).min()))
+    return best
+
+
+def min_obstacle_clearance_m(scenario: Scenario, tracks: Mapping[int, Track]) -> float:
+    """Least distance from a sampled vessel position to an obstacle's edge or to land, m."""
+    best = math.inf
+    for track in tracks.values():
+        if len(track.t_s):
+            obstacle, land = _obstacle_edges_m(scenario, track.xy_m)
+            best = min(best, float(obstacle.min()), float(land.min()))
+    return best
+
+
+def episode_cause(*, scenario: Scenario, tracks: Mapping[int, Track], sysid: int, start_s: float) -> str:
+    """What was nearest the follower ``sysid`` within sensor range when its episode began
+    (see the module's docstring)."""
+    own = tracks.get(sysid)
+    if own is None or not len(own.t_s):
+        return "none"
+    xy = own.xy_m[_index_at(own.t_s, start_s)]
+    obstacle, land = _obstacle_edges_m(scenario, xy.reshape(1, 2))
+    nearest = {"obstacle": float(obstacle[0]), "land": float(land[0])}
+    mates = [float(np.hypot(*(t.xy_m[_index_at(t.t_s, start_s)] - xy))) - HULL_RADIUS_M
+             for s, t in tracks.items() if s != sysid and len(t.t_s)]
+    if mates:
+        nearest["fleet_mate"] = min(mates)
+    in_range = {k: d for k, d in nearest.items() if d <= scenario.sensing.range_m}
+    return min(in_range, key=in_range.get) if in_range else "none"
+
+
+def _excused(t_s: np.ndarray, sysid: int, episodes: Sequence[Episode]) -> np.ndarray:
+    out = np.zeros(len(t_s), dtype=bool)
+    for ep in episodes:
+        if ep.sysid == sysid:
+            out |= (t_s >= ep.start_s) & (t_s <= ep.end_s)
+    return out
+
+
+def first_convergence_s(tracks: Mapping[int, Track], *, followers: Sequence[int], tolerance_m: float,
+                        episodes: Sequence[Episode]) -> float | None:
+    """The first sample time common to every follower at which each is within ``tolerance_m``
+    or inside its own avoidance episode; None if never (or no follower)."""
+    if not followers or any(s not in tracks or not len(tracks[s].t_s) for s in followers):
+        return None
+    ok_times = None
+    for sysid in followers:
+        track = tracks[sysid]
+        ok = (track.slot_error_m <= tolerance_m) | _excused(track.t_s, sysid, episodes)
+        times = track.t_s[ok]
+        ok_times = times if ok_times is None else np.intersect1d(ok_times, times)
+    return float(ok_times[0]) if len(ok_times) else None
+
+
+def formation_rms_error_m(tracks: Mapping[int, Track], *, followers: Sequence[int], tolerance_m: float,
+                          episodes: Sequence[Episode]) -> float | None:
+    """The followers' RMS slot error after the first convergence, outside their episodes, m
+    (see the module's docstring); None if never converged."""
+    t0 = first_convergence_s(tracks, followers=followers, tolerance_m=tolerance_m, episodes=episodes)
+    if t0 is None:
+        return None
+    squares = []
+    for sysid in followers:
+        track = tracks[sysid]
+        keep = (track.t_s >= t0) & ~_excused(track.t_s, sysid, episodes) & np.isfinite(track.slot_error_m)
+        squares.append(track.slot_error_m[keep] ** 2)
+    samples = np.concatenate(squares)
+    return float(math.sqrt(samples.mean())) if len(samples) else None
