@@ -8,12 +8,7 @@ heard again, each says "Leader regained" and is back in FOLLOW; the mission comp
 
 from __future__ import annotations
 
-import json
-import os
 import re
-import signal
-import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -21,9 +16,9 @@ from pymavlink import mavutil
 
 from autopilot.mavlink.modes import Mode
 from autopilot.scenario import load_scenario
-from test_fleet import fleetpilot, kill_leftovers, processes_mentioning, stop, wait_for_line
+from test_supervision import fly_and_kill
 
-pytestmark = [pytest.mark.e2e, pytest.mark.timeout(420)]
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(360)]
 
 #: short, so that the leader is lost before the launcher's restart of it is back (which takes a
 #: few seconds of simulation time at 10x, overlapping the simulator's wait for its replies);
@@ -60,30 +55,17 @@ def tlog_view(path: Path, sysid: int) -> list[tuple[str, float | int | str]]:
     return out
 
 
-def test_every_follower_holds_when_the_leader_is_killed_and_follows_again_when_it_is_back(tmp_path, fleet_ports):
-    path = tmp_path / "lost-leader.toml"
-    path.write_text(shortened_paper_formation(), encoding="utf-8")
-    scenario = load_scenario(path)
+def test_every_follower_holds_when_the_leader_is_killed_and_follows_again_when_it_is_back(
+        write_scenario, tmp_path, fleet_ports):
+    text = shortened_paper_formation()
+    scenario = load_scenario(write_scenario(text))
     step_s = scenario.sim.step_s
+    # about a minute of the mission at 10x, then SIGKILL the leader
+    status, console, metrics, _ = fly_and_kill(write_scenario, tmp_path, fleet_ports, text=text, sysid=1,
+                                               when="started: leader 1 AUTO", delay_s=6.0)
     out = tmp_path / "out"
-    proc = subprocess.Popen(fleetpilot("run", path, "--out", out, "--port-base", fleet_ports.port_base,
-                                       "--speedup", "10", "--no-plots"),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    seen: list[str] = []
-    try:
-        wait_for_line(proc, "started: leader 1 AUTO", timeout_s=180, seen=seen)
-        time.sleep(6.0)  # about a minute of the mission at 10x
-        [leader_pid] = [pid for pid, cmd in processes_mentioning(str(out)) if " vessel " in cmd and "--sysid 1 " in cmd]
-        os.kill(leader_pid, signal.SIGKILL)
-        rest, _ = proc.communicate(timeout=360)
-        seen.append(rest)
-    finally:
-        stop(proc)
-        kill_leftovers(str(out))
-    console = "".join(seen)
     assert "vessel 1 exited with status -9" in console, console[-3000:]
-    assert proc.returncode == 0 and "COMPLETED: mission complete" in console, console[-3000:]
-    metrics = json.loads((out / "metrics.json").read_text())
+    assert status == 0 and "COMPLETED: mission complete" in console, console[-3000:]
     assert metrics["collisions"] == []
 
     # the leader's last report before the gap the kill made, as the ground station saw it
