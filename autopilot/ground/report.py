@@ -53,6 +53,7 @@ from autopilot.formation.events import EventKind
 from autopilot.ground.formation_metrics import (
     episode_cause, formation_rms_error_m, min_obstacle_clearance_m, min_vessel_separation_m,
 )
+from autopilot.ground.radio_metrics import radio_metrics
 from autopilot.scenario import Scenario
 
 TRAJECTORY_FILE = "trajectory.csv"
@@ -338,6 +339,7 @@ def build_metrics(
             tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m, episodes=episodes),
         "virtual_obstacles": virtual_obstacles(gcs_events),
         "leader_path": dict(leader_path) if leader_path is not None else leader_path_metrics(scenario),
+        "radio": radio_metrics(summary.get("radio"), scenario=scenario),
     }
     if restarts is not None:
         metrics["restarts"] = [{"sysid": int(r["sysid"]), "t_s": r["t_s"]} for r in restarts]
