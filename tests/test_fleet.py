@@ -72,6 +72,7 @@ CONTRACT_METRICS = {
     "scenario", "completed", "sim_time_s", "wall_time_s", "realtime_factor", "collisions",
     "min_obstacle_clearance_m", "min_vessel_separation_m", "formation_converged_s", "formation_error_final_m",
     "avoidance", "virtual_obstacles", "leader_path", "restarts",
+    "avoidance_fleet_mate", "formation_rms_error_m", "radio",  # issue 12
 }
 
 
