@@ -251,10 +251,24 @@ def test_each_episode_is_classified_by_the_nearest_thing_in_sensor_range(obstacl
     leader = _track(1, t, xy=[(-800.0, -300.0), (-500.0, -500.0), (-500.0, -500.0), (-500.0, -500.0)])
     tracks = {1: leader, 2: follower}
     causes = [episode_cause(scenario=obstacle_scenario, tracks=tracks, sysid=2, start_s=s)
-              for s in (10.0, 25.0, 30.5, 45.0)]
-    # 10 s: the leader's hull 92.5 m off, the obstacle's edge 150 m; 25 s: the sample of 20 s,
-    # the leader 424 m away; 30.5 s: land 100 m east; 45 s: nothing within 200 m
+              for s in (10.0, 20.0, 30.0, 40.0)]
+    # 10 s: the leader's hull 92.5 m off, the obstacle's edge 150 m; 20 s: the leader 424 m
+    # away; 30 s: land 100 m east; 40 s: nothing within 200 m
     assert causes == ["fleet_mate", "obstacle", "land", "none"]
+    # between samples, positions are interpolated: at 15 s the leader is half-way, 246 m off
+    assert episode_cause(scenario=obstacle_scenario, tracks=tracks, sysid=2, start_s=15.0) == "obstacle"
+
+
+def test_the_cause_is_what_the_follower_reported_seeing_not_merely_the_nearest(obstacle_scenario):
+    """In a V the fleet-mates are in range (192.5 m from hull to hull); an obstacle that comes into
+    range at 199 m is what the follower reported (``AVOID enter ... obstacle 199 m``)."""
+    follower = _track(2, [0.0, 1.0], xy=[(-800.0, -249.0)] * 2)  # the obstacle's edge 199 m north
+    leader = _track(1, [0.0, 1.0], xy=[(-1000.0, -249.0)] * 2)  # its hull 192.5 m west
+    tracks = {1: leader, 2: follower}
+    kw = dict(scenario=obstacle_scenario, tracks=tracks, sysid=2, start_s=0.5)
+    assert episode_cause(**kw, clearance_m=199.0) == "obstacle"
+    assert episode_cause(**kw, clearance_m=192.0) == "fleet_mate"
+    assert episode_cause(**kw) == "fleet_mate"  # no clearance said: the nearest
 
 
 def test_metrics_json_has_the_causes_the_fleet_mate_count_and_the_rms_error(obstacle_scenario, tmp_path):

@@ -22,7 +22,7 @@ from autopilot.scenario import load_scenario
 
 @pytest.mark.parametrize("text, expected", [
     ("AVOID enter", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED)),
-    ("AVOID enter obstacle 180 m", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED)),
+    ("AVOID enter obstacle 180 m", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, clearance_m=180.0)),
     ("AVOID leave t=192.5", FormationEvent(kind=EventKind.AVOIDANCE_LEFT, t_s=192.5)),
     ("VOBST x=410.5 y=-3 t=720", FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(410.5, -3.0), t_s=720.0)),
     ("VOBST x=1e3 y=2.5e2 port", FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(1000.0, 250.0))),

@@ -7,20 +7,24 @@ a common sample time. **Least clearance** (:func:`min_obstacle_clearance_m`): fr
 position to an obstacle's edge or to land.
 
 **The cause of an episode** (:func:`episode_cause`): at the episode's start, the follower's
-position in trajectory.csv (its last sample at or before the start; the first sample if none)
-and the nearest thing within the range sensor's reach (``sensing.range_m``) by the distance a
-range sensor measures, to the nearest edge:
+position in trajectory.csv (interpolated between its samples) and every thing within the range
+sensor's reach (``sensing.range_m`` plus :data:`RANGE_SLACK_M`, for the sampling) by the distance
+a range sensor measures, to the nearest edge:
 
-- a **fleet-mate**: another vessel's position at the same time (its last sample at or before
-  it), distance centre to centre less :data:`HULL_RADIUS_M`;
+- a **fleet-mate**: another vessel's position at the same time (interpolated), distance centre
+  to centre less :data:`HULL_RADIUS_M`;
 - an **obstacle**: ``|p - centre| - collision_radius_m`` of the scenario's obstacles;
 - **land**: the chart's clearance (:meth:`autopilot.navigation.chart.Chart.clearance_m`).
 
-The cause is ``"fleet_mate"``, ``"obstacle"`` or ``"land"``, whichever is nearest, or
-``"none"`` if nothing is in range (the episode was started by something no longer there, or
-beyond the sensor's reach by the sampling). An episode caused by a fleet-mate is a follower
-that took a fleet-mate's hull for an unknown obstacle: ``avoidance_fleet_mate`` in
-metrics.json counts them (it should be 0: the lookout masks fleet-mates).
+The cause is the one of these whose distance is nearest to the clearance the follower reported
+when it entered (``AVOID enter ... obstacle <m> m``: what its own sensor showed it), else (no
+clearance reported) the nearest: ``"fleet_mate"``, ``"obstacle"`` or ``"land"``; ``"none"`` if
+nothing is in range. Matching the reported clearance matters in a V: the fleet-mates 200 m
+apart are 192.5 m from a follower's hull to theirs, inside the 200 m range, and an obstacle that
+comes into range at 199 m is then not the nearest thing but is what the follower saw. An episode
+caused by a fleet-mate is a follower that took a fleet-mate's hull for an unknown obstacle:
+``avoidance_fleet_mate`` in metrics.json counts them (it should be 0: the lookout masks
+fleet-mates).
 
 **formation_rms_error_m** (:func:`formation_rms_error_m`): the first convergence t0 is the
 first sample time at which every follower is within ``formation.tolerance_m`` of its slot or
@@ -48,13 +52,16 @@ if TYPE_CHECKING:
 #: A vessel's hull radius for the sensor's distance to a fleet-mate's edge, m (the simulator's
 #: hull collision circle, half of its 15 m length).
 HULL_RADIUS_M = 7.5
+#: Added to the sensing range when looking for an episode's cause, m: trajectory.csv is sampled
+#: every second, the sensor's sectors are 5 degrees wide.
+RANGE_SLACK_M = 20.0
 #: The causes an episode may have.
 CAUSES = ("fleet_mate", "obstacle", "land", "none")
 
 
-def _index_at(t_s: np.ndarray, time_s: float) -> int:
-    """The last sample at or before ``time_s`` (the first if none)."""
-    return max(int(np.searchsorted(t_s, time_s, side="right")) - 1, 0)
+def _xy_at(track: Track, time_s: float) -> np.ndarray:
+    """The track's position at ``time_s``, interpolated (held before its first and after its last sample)."""
+    return np.array([np.interp(time_s, track.t_s, track.xy_m[:, 0]), np.interp(time_s, track.t_s, track.xy_m[:, 1])])
 
 
 def _obstacle_edges_m(scenario: Scenario, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -89,21 +96,23 @@ def min_obstacle_clearance_m(scenario: Scenario, tracks: Mapping[int, Track]) ->
     return best
 
 
-def episode_cause(*, scenario: Scenario, tracks: Mapping[int, Track], sysid: int, start_s: float) -> str:
-    """What was nearest the follower ``sysid`` within sensor range when its episode began
-    (see the module's docstring)."""
+def episode_cause(*, scenario: Scenario, tracks: Mapping[int, Track], sysid: int, start_s: float,
+                  clearance_m: float | None = None) -> str:
+    """What the follower ``sysid`` avoided when its episode began at ``start_s``, having reported
+    ``clearance_m`` (see the module's docstring)."""
     own = tracks.get(sysid)
     if own is None or not len(own.t_s):
         return "none"
-    xy = own.xy_m[_index_at(own.t_s, start_s)]
+    xy = _xy_at(own, start_s)
     obstacle, land = _obstacle_edges_m(scenario, xy.reshape(1, 2))
-    nearest = {"obstacle": float(obstacle[0]), "land": float(land[0])}
-    mates = [float(np.hypot(*(t.xy_m[_index_at(t.t_s, start_s)] - xy))) - HULL_RADIUS_M
-             for s, t in tracks.items() if s != sysid and len(t.t_s)]
-    if mates:
-        nearest["fleet_mate"] = min(mates)
-    in_range = {k: d for k, d in nearest.items() if d <= scenario.sensing.range_m}
-    return min(in_range, key=in_range.get) if in_range else "none"
+    candidates = [("obstacle", float(obstacle[0])), ("land", float(land[0]))]
+    candidates += [("fleet_mate", float(np.hypot(*(_xy_at(t, start_s) - xy))) - HULL_RADIUS_M)
+                   for s, t in sorted(tracks.items()) if s != sysid and len(t.t_s)]
+    in_range = [(c, d) for c, d in candidates if d <= scenario.sensing.range_m + RANGE_SLACK_M]
+    if not in_range:
+        return "none"
+    target = 0.0 if clearance_m is None else clearance_m
+    return min(in_range, key=lambda cd: abs(cd[1] - target))[0]
 
 
 def _excused(t_s: np.ndarray, sysid: int, episodes: Sequence[Episode]) -> np.ndarray:

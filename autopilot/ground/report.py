@@ -69,6 +69,7 @@ FORMATION_ERROR_PICTURE = "formation-error.png"
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _T_WORD = re.compile(rf"(?:^|\s)t=({_NUMBER})(?:\s|$)")
 _AVOID = re.compile(r"^AVOID (enter|leave)\b")
+_CLEARANCE = re.compile(rf"\sobstacle ({_NUMBER}) m(?:\s|$)")
 _VOBST = re.compile(rf"^VOBST x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
 _REPLAN = re.compile(rf"^REPLAN x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
 _LEADER = re.compile(r"^Leader (?:lost: (continuing on its route|holding|RTL)|(regained))\b")
@@ -88,6 +89,8 @@ class FormationEvent:
     xy_m: tuple[float, float] | None = None
     t_s: float | None = None
     action: str | None = None
+    #: AVOIDANCE_ENTERED: the nearest obstacle's clearance the follower reported, m
+    clearance_m: float | None = None
 
 
 def parse_event_text(text: str) -> FormationEvent | None:
@@ -97,7 +100,10 @@ def parse_event_text(text: str) -> FormationEvent | None:
     t_match = _T_WORD.search(text)
     t_s = float(t_match.group(1)) if t_match else None
     if m := _AVOID.match(text):
-        return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED if m.group(1) == "enter" else EventKind.AVOIDANCE_LEFT, t_s=t_s)
+        if m.group(1) == "leave":
+            return FormationEvent(kind=EventKind.AVOIDANCE_LEFT, t_s=t_s)
+        c = _CLEARANCE.search(text)
+        return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, t_s=t_s, clearance_m=float(c.group(1)) if c else None)
     if m := _VOBST.match(text):
         return FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
     if m := _REPLAN.match(text):
@@ -128,11 +134,13 @@ def avoiding_now(events: Iterable[Any]) -> bool:
 
 @dataclass(frozen=True, kw_only=True)
 class Episode:
-    """One avoidance episode of a follower, simulation seconds."""
+    """One avoidance episode of a follower, simulation seconds; ``clearance_m`` what the
+    follower reported of the nearest obstacle when it began (None: not said)."""
 
     sysid: int
     start_s: float
     end_s: float
+    clearance_m: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {"sysid": self.sysid, "start_s": self.start_s, "end_s": self.end_s}
@@ -142,7 +150,7 @@ def avoidance_episodes(events: Iterable[Mapping[str, Any]], *, end_s: float) -> 
     """Pair each follower's "enter" with its next "leave" (``events``: dicts with ``sysid``,
     ``t_s``, ``text``, in arrival order); an episode still open at the end closes at ``end_s``.
     A second "enter" while open, or a "leave" while closed, is ignored."""
-    open_since: dict[int, float] = {}
+    open_since: dict[int, tuple[float, float | None]] = {}
     episodes = []
     for e in events:
         parsed = parse_event_text(str(e.get("text", "")))
@@ -153,10 +161,11 @@ def avoidance_episodes(events: Iterable[Mapping[str, Any]], *, end_s: float) -> 
             continue
         sysid = int(e["sysid"])
         if parsed.kind == EventKind.AVOIDANCE_ENTERED and sysid not in open_since:
-            open_since[sysid] = t
+            open_since[sysid] = (t, parsed.clearance_m)
         elif parsed.kind == EventKind.AVOIDANCE_LEFT and sysid in open_since:
-            episodes.append(Episode(sysid=sysid, start_s=open_since.pop(sysid), end_s=t))
-    episodes += [Episode(sysid=s, start_s=t, end_s=max(t, end_s)) for s, t in open_since.items()]
+            start, clearance = open_since.pop(sysid)
+            episodes.append(Episode(sysid=sysid, start_s=start, end_s=t, clearance_m=clearance))
+    episodes += [Episode(sysid=s, start_s=t, end_s=max(t, end_s), clearance_m=c) for s, (t, c) in open_since.items()]
     return sorted(episodes, key=lambda ep: (ep.start_s, ep.sysid))
 
 
@@ -317,7 +326,8 @@ def build_metrics(
         track = tracks.get(s)
         errors = track.slot_error_m[np.isfinite(track.slot_error_m)] if track is not None else np.array([])
         final_errors[str(s)] = float(errors[-1]) if len(errors) else None
-    causes = [episode_cause(scenario=scenario, tracks=tracks, sysid=ep.sysid, start_s=ep.start_s) for ep in episodes]
+    causes = [episode_cause(scenario=scenario, tracks=tracks, sysid=ep.sysid, start_s=ep.start_s,
+                            clearance_m=ep.clearance_m) for ep in episodes]
     collisions = [{"sysid": int(e["sysid"]), "with": str(e["with"]), "t_s": float(e["t_s"])}
                   for e in sim_events if e.get("kind") == "collision"]
     metrics = {
