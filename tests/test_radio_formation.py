@@ -285,3 +285,16 @@ def test_metrics_json_has_the_causes_the_fleet_mate_count_and_the_rms_error(obst
     assert m["avoidance"] == [{"sysid": 2, "start_s": 2.0, "end_s": 3.0, "cause": "fleet_mate"}]
     assert m["avoidance_fleet_mate"] == 1
     assert m["formation_rms_error_m"] == pytest.approx(math.sqrt((16 + 9 + 9) / 3))  # t = 1, 4, 5
+
+
+def test_a_fleet_mate_unheard_through_a_long_outage_is_expected_in_its_slot():
+    """Leader at the origin heading north; the V's starboard rank-1 slot (-173.2, +100) is at
+    (100, -173.2): a hull there is masked, an obstacle 100 m from it is not."""
+    from autopilot.formation.lookout import expected_in_slots_xy_m
+    slots = {2: (-173.2, 100.0), 3: (-173.2, -100.0)}
+    expected = expected_in_slots_xy_m(leader_xy_m=(0.0, 0.0), leader_course_rad=0.0, slots_fwd_stbd_m=slots,
+                                      sysids=[1, 2], leader_sysid=1)
+    assert [tuple(np.round(e, 1)) for e in expected] == [(0.0, 0.0), (100.0, -173.2)]
+    returns = np.array([[95.0, -165.0], [100.0, -73.2]])
+    kept = without_peers(returns, expected, mask_m=[PEER_MASK_MAX_M] * 2)
+    assert kept.tolist() == [[100.0, -73.2]]

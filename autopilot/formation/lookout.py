@@ -21,7 +21,15 @@ v^2/R = 1.3 m/s^2) is off its straight dead-reckoned line by a t^2/2 = 23 m afte
 75 m, is reached after 11 s (more than a 6-s outage plus latency) and stays well under the
 formation's 200 m spacing and the 200 m sensing range, so a mask never hides the sector where
 another vessel or an island is; beyond 15 s the dead-reckoned position means little and the
-peer is no longer masked (its hull is then an obstacle, as it would be for a vessel never heard).
+peer's report no longer places it.
+
+A fleet-mate whose report is stale (older than ``PEER_TIMEOUT_S``, or never heard) is also
+*expected in its slot* about the leader (:func:`expected_in_slots_xy_m`: the leader's own
+position and course for the leader; the leader's estimate, dead-reckoned along its route, for a
+follower), and its hull is masked within ``PEER_MASK_MAX_M`` of there: in formation a follower
+is within the 20 m tolerance of its slot, and the leader's estimate along its route drifts
+slowly, so a fleet-mate unheard through a long outage (the Gilbert-Elliott bursts of a radio
+last 30 s now and then, past the horizon) is still not an obstacle.
 
 Pipeline (:meth:`Lookout.view`):
 
@@ -41,11 +49,12 @@ Frames: local, x east, y north, metres.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from autopilot.formation.slots import slot_offset_xy_m
 from autopilot.formation.obstacles import chart_points_within, cluster_labels, nearest_per_cluster, sectors_to_points
 from autopilot.navigation.chart import Chart
 from autopilot.state import SectorScan
@@ -87,6 +96,17 @@ def peer_mask_m(age_s: float, *, base_m: float) -> float:
     return min(base_m + PEER_MASK_GROWTH_MPS * max(age_s, 0.0), max(PEER_MASK_MAX_M, base_m))
 
 
+def expected_in_slots_xy_m(*, leader_xy_m: Sequence[float], leader_course_rad: float,
+                           slots_fwd_stbd_m: Mapping[int, tuple[float, float]], sysids: Iterable[int],
+                           leader_sysid: int) -> list[np.ndarray]:
+    """Where the vessels ``sysids`` are expected if in formation, local m: the leader at
+    ``leader_xy_m``, each follower j at ``leader_xy_m + R(course) slot_j``
+    (:func:`autopilot.formation.slots.slot_offset_xy_m`)."""
+    leader = np.asarray(leader_xy_m, dtype=float)
+    return [leader if s == leader_sysid else leader + slot_offset_xy_m(slots_fwd_stbd_m[s], leader_course_rad)
+            for s in sysids if s == leader_sysid or s in slots_fwd_stbd_m]
+
+
 def without_peers(points_xy_m: np.ndarray, peers_xy_m: Sequence[Sequence[float]], *,
                   mask_m: float | Sequence[float]) -> np.ndarray:
     """The points (N x 2) farther than the mask from every peer position (M x 2), metres;
@@ -108,10 +128,12 @@ class Lookout:
     peer_mask_m: float
 
     def view(self, scan: SectorScan | None, *, time_s: float, own_xy_m: tuple[float, float], heading_rad: float,
-             peers_xy_m: Sequence[Sequence[float]], peers_age_s: Sequence[float] | None = None) -> Obstacles:
+             peers_xy_m: Sequence[Sequence[float]], peers_age_s: Sequence[float] | None = None,
+             expected_xy_m: Sequence[Sequence[float]] = ()) -> Obstacles:
         """What is around the vessel at ``time_s`` (see the module's pipeline): ``peers_xy_m``
         the peers dead-reckoned to ``time_s``, ``peers_age_s`` their reports' ages (None: all
-        just stamped), which size their masks (:func:`peer_mask_m`)."""
+        just stamped), which size their masks (:func:`peer_mask_m`); ``expected_xy_m`` where the
+        stale fleet-mates are expected (their slots), masked within ``PEER_MASK_MAX_M``."""
         fresh = scan is not None and abs(time_s - scan.time_s) <= SCAN_TIMEOUT_S
         returns = np.zeros((0, 2))
         if fresh:
@@ -120,8 +142,9 @@ class Lookout:
                                         own_xy_m=own_xy_m, frame_north_aligned=scan.north_aligned,
                                         heading_rad=heading_rad)
             ages = [0.0] * len(peers_xy_m) if peers_age_s is None else peers_age_s
-            returns = without_peers(returns, peers_xy_m,
-                                    mask_m=[peer_mask_m(a, base_m=self.peer_mask_m) for a in ages])
+            masks = [peer_mask_m(a, base_m=self.peer_mask_m) for a in ages]
+            masks += [max(PEER_MASK_MAX_M, self.peer_mask_m)] * len(expected_xy_m)
+            returns = without_peers(returns, [*peers_xy_m, *expected_xy_m], mask_m=masks)
         points = returns[nearest_per_cluster(returns, own_xy_m=own_xy_m, link_m=CLUSTER_LINK_M)] if len(returns) \
             else returns
         radii = np.zeros(len(points))

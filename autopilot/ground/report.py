@@ -11,8 +11,7 @@ pictures, from what the simulator wrote (``trajectory.csv``, ``sim-events.jsonl`
     VOBST x=<x_m> y=<y_m> [anything]    it added a virtual obstacle at (x_m, y_m)
     REPLAN x=<x_m> y=<y_m> [anything]   the leader found an obstacle about (x_m, y_m) that
                                         threatens its route, and re-plans round it
-    Leader lost: <action> [anything]    the follower's lost-leader failsafe took <action>
-                                        ("continuing on its route", "holding", "RTL")
+    Leader lost: <action> [anything]    the lost-leader failsafe ("continuing on its route", "holding", "RTL")
     Leader regained [anything]          ... and the leader is heard again
 
 Each may carry ``t=<seconds>`` (the vessel's simulation time of the event) among its words;
@@ -24,9 +23,7 @@ The vessels write exactly these (:mod:`autopilot.formation.events`:
 read, for logs of earlier runs. Re-plans are not in ``metrics.json`` (its keys, README
 "Running a fleet", have none for them); :func:`replans` lists them.
 
-**avoidance** entries carry their ``cause`` and **avoidance_fleet_mate** counts those caused by
-a fleet-mate; **formation_rms_error_m** is the followers' RMS slot error after their first
-convergence (:mod:`autopilot.ground.formation_metrics`, issue 12).
+Episode causes, ``avoidance_fleet_mate``, ``formation_rms_error_m``: :mod:`autopilot.ground.formation_metrics`.
 
 **formation_converged_s**: the first time after which every follower stays within
 ``formation.tolerance_m`` of its slot until the end, not counting the samples inside that
@@ -50,9 +47,8 @@ from typing import Any
 import numpy as np
 
 from autopilot.formation.events import EventKind
-from autopilot.ground.formation_metrics import (
-    episode_cause, formation_rms_error_m, min_obstacle_clearance_m, min_vessel_separation_m,
-)
+from autopilot.ground.formation_metrics import (episode_cause, formation_rms_error_m, min_obstacle_clearance_m,
+                                                min_vessel_separation_m)
 from autopilot.ground.radio_metrics import radio_metrics
 from autopilot.scenario import Scenario
 
@@ -134,8 +130,7 @@ def avoiding_now(events: Iterable[Any]) -> bool:
 
 @dataclass(frozen=True, kw_only=True)
 class Episode:
-    """One avoidance episode of a follower, simulation seconds; ``clearance_m`` what the
-    follower reported of the nearest obstacle when it began (None: not said)."""
+    """One avoidance episode of a follower, simulation seconds; ``clearance_m`` the one it reported at its start."""
 
     sysid: int
     start_s: float

@@ -26,6 +26,7 @@ Per navigation state (:meth:`Pilot.step`):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from autopilot.navigation.chart import Chart
@@ -35,11 +36,11 @@ from autopilot.formation.events import FormationEvent
 from autopilot.navigation.helm import Helm, HelmEvent, HelmOutput
 from autopilot.state import NavState, SectorScan
 from autopilot.formation.leader import REPLAN_SPEED_FRACTION, Leader
-from autopilot.formation.lookout import Lookout
+from autopilot.formation.lookout import Lookout, expected_in_slots_xy_m
 from autopilot.formation.lost_leader import LostLeaderAction, LostLeaderParams, LostLeaderState, lost_leader_decision
 from autopilot.mavlink.modes import Mode
 from autopilot.vessel.params import Params
-from autopilot.formation.peers import PeerTable
+from autopilot.formation.peers import PeerEstimate, PeerTable
 from autopilot.scenario import Scenario
 
 
@@ -107,6 +108,26 @@ class Pilot:
             if part is not None:
                 part.set_params(params)
 
+    def _stale_fleet_mates_expected_xy_m(self, nav: NavState, estimates: Mapping[int, PeerEstimate]) -> list:
+        """Where the fleet-mates without a fresh report are expected, in their slots about the
+        leader (:func:`autopilot.formation.lookout.expected_in_slots_xy_m`): the leader knows
+        itself; a follower uses its estimate of the leader (along its route when stale)."""
+        if self.leader is not None:
+            slots, leader_sysid = self.leader.slots_fwd_stbd_m, self.sysid
+            leader_xy, course = nav.xy_m, nav.course_rad
+        else:
+            follower = self.follower
+            slots, leader_sysid = follower.slots_fwd_stbd_m, follower.leader_sysid
+            fresh = {s: e.state for s, e in estimates.items() if e.valid}
+            leader = follower.leader_estimate(nav.time_s, fresh)
+            if leader is None:
+                return []
+            leader_xy, course = leader.xy_m, leader.course_rad
+        stale = [s for s in (leader_sysid, *sorted(slots)) if s != self.sysid
+                 and not (s in estimates and estimates[s].valid)]
+        return expected_in_slots_xy_m(leader_xy_m=leader_xy, leader_course_rad=course, slots_fwd_stbd_m=slots,
+                                      sysids=stale, leader_sysid=leader_sysid)
+
     def _watch_leader(self, nav: NavState) -> list[HelmEvent | FormationStatus]:
         """Step 4 of the module's list: the failsafe's decision, its action and its STATUSTEXT."""
         follower = self.follower
@@ -141,9 +162,11 @@ class Pilot:
         self.slot_error_m = None
         if following or leading:
             # every peer heard, fresh or not: the lookout sizes each mask by the report's age
-            heard = self.peers.estimates(nav.time_s, params["PEER_TIMEOUT_S"]).values()
+            estimates = self.peers.estimates(nav.time_s, params["PEER_TIMEOUT_S"])
+            heard = estimates.values()
             obstacles = self.lookout.view(scan, time_s=nav.time_s, own_xy_m=nav.xy_m, heading_rad=nav.heading_rad,
-                                          peers_xy_m=[e.xy_m for e in heard], peers_age_s=[e.age_s for e in heard])
+                                          peers_xy_m=[e.xy_m for e in heard], peers_age_s=[e.age_s for e in heard],
+                                          expected_xy_m=self._stale_fleet_mates_expected_xy_m(nav, estimates))
             if following:
                 out = self.follower.step(nav=nav, peers=self.peers, obstacles=obstacles)
                 follow, self.slot_error_m = out.setpoint, out.slot_error_m
