@@ -190,7 +190,7 @@ def test_the_peer_mask_grows_with_the_reports_age_and_is_bounded():
     assert peer_mask_m(0.0, base_m=30.0) == 30.0
     assert peer_mask_m(-0.3, base_m=30.0) == 30.0
     assert peer_mask_m(2.0, base_m=30.0) == pytest.approx(30.0 + 2.0 * PEER_MASK_GROWTH_MPS)
-    assert peer_mask_m(6.7, base_m=30.0) == pytest.approx(30.0 + 6.7 * 4.0)  # a 6-s outage plus latency: 56.8 m
+    assert peer_mask_m(6.7, base_m=30.0) == pytest.approx(30.0 + 6.7 * 6.0)  # a 6-s outage plus latency: 70.2 m
     assert peer_mask_m(PEER_MASK_HORIZON_S, base_m=30.0) == PEER_MASK_MAX_M
     assert peer_mask_m(PEER_MASK_HORIZON_S + 0.1, base_m=30.0) == 0.0
     assert peer_mask_m(math.inf, base_m=30.0) == 0.0
@@ -198,7 +198,7 @@ def test_the_peer_mask_grows_with_the_reports_age_and_is_bounded():
 
 def test_a_late_report_still_masks_the_fleet_mates_hull():
     """A peer at 5 m/s east reported 6 s ago at x = 100: its hull is now about x = 130. Dead
-    reckoning puts it there; the mask of 30 + 24 m also covers a turn it may have made."""
+    reckoning puts it there; the mask of 30 + 36 m also covers a turn it may have made."""
     hull_returns = np.array([[122.5, 0.0], [130.0, 7.5], [124.0, -30.0]])  # the last: 30 m off the line
     est_xy = (100.0 + 5.0 * 6.0, 0.0)
     assert len(without_peers(hull_returns, [est_xy], mask_m=[peer_mask_m(6.0, base_m=30.0)])) == 0

@@ -14,14 +14,16 @@ has moved since, so the mask grows with the report's age a (:func:`peer_mask_m`)
 
 and no mask beyond the horizon. The numbers: ``PEER_MASK_M`` (parameter, 30 m) is the hull's
 collision radius (7.5 m) plus the sensor's quantisation (two 5-degree sectors at 200 m are 17 m
-apart) and position noise; the growth, 4 m/s, bounds the dead-reckoning error of a vessel that
+apart) and position noise; the growth, 6 m/s, bounds the dead-reckoning error of a vessel that
 changes its velocity while its report is on the air: a full-rudder turn at 15 kn (45 m radius,
-v^2/R = 1.3 m/s^2) is off its straight dead-reckoned line by a t^2/2 = 23 m after 6 s, under
-4 m/s * 6 s = 24 m; a sprint from 15 to 25 kn (surge time constant 4 s) by less; the bound,
-75 m, is reached after 11 s (more than a 6-s outage plus latency) and stays well under the
-formation's 200 m spacing and the 200 m sensing range, so a mask never hides the sector where
-another vessel or an island is; beyond 15 s the dead-reckoned position means little and the
-peer's report no longer places it.
+v^2/R = 1.3 m/s^2) is off its straight dead-reckoned line by a t^2/2 = 23 m after 6 s, well
+under 6 m/s * 6 s = 36 m, and a follower sprinting to its slot at 25 kn that bends its course by
+28 degrees drifts sideways at 6 m/s (4 m/s, the 15-kn turn alone, was measured to leave fleet-mate
+episodes while the followers converged through 6-s outages); the bound, 75 m, is reached after
+7.5 s and stays well under the formation's 200 m spacing and the 200 m sensing range, so a mask
+never hides the sector where another vessel or an island is; the horizon, 30 s: a radio's
+Gilbert-Elliott outages of mean 6 s last 26-34 s now and then (the worst peer ages measured in
+paper-obstacles with 6-s outages every 30 s), beyond which the peer's report no longer places it.
 
 A fleet-mate whose report is stale (older than ``PEER_TIMEOUT_S``, or never heard) is also
 *expected in its slot* about the leader (:func:`expected_in_slots_xy_m`: the leader's own
@@ -62,11 +64,11 @@ from autopilot.state import SectorScan
 #: A scan older than this (simulation seconds) than the navigation state shows nothing.
 SCAN_TIMEOUT_S = 0.5
 #: Growth of a peer's mask with its report's age, m/s (see the module's docstring).
-PEER_MASK_GROWTH_MPS = 4.0
+PEER_MASK_GROWTH_MPS = 6.0
 #: The largest peer mask, m.
 PEER_MASK_MAX_M = 75.0
 #: A peer report older than this masks nothing, s.
-PEER_MASK_HORIZON_S = 15.0
+PEER_MASK_HORIZON_S = 30.0
 #: Returns closer than this to each other belong to one object, m (two 5-degree sectors at 200 m
 #: are 17 m apart; distinct obstacles in the scenarios are hundreds of metres apart).
 CLUSTER_LINK_M = 30.0
