@@ -22,7 +22,7 @@ from autopilot.scenario import load_scenario
 
 @pytest.mark.parametrize("text, expected", [
     ("AVOID enter", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED)),
-    ("AVOID enter obstacle 180 m", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED)),
+    ("AVOID enter obstacle 180 m", FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, clearance_m=180.0)),
     ("AVOID leave t=192.5", FormationEvent(kind=EventKind.AVOIDANCE_LEFT, t_s=192.5)),
     ("VOBST x=410.5 y=-3 t=720", FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(410.5, -3.0), t_s=720.0)),
     ("VOBST x=1e3 y=2.5e2 port", FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(1000.0, 250.0))),
@@ -154,7 +154,8 @@ def test_metrics_from_the_simulators_files(write_scenario, tmp_path):
         "collisions": [{"sysid": 2, "with": "obstacle 1", "t_s": 55.5}],
         "min_obstacle_clearance_m": 12.5, "min_vessel_separation_m": 140.0,
         "formation_converged_s": 30.0, "formation_error_final_m": {"2": 8.0},
-        "avoidance": [{"sysid": 2, "start_s": 50.0, "end_s": 70.0}],
+        "avoidance": [{"sysid": 2, "start_s": 50.0, "end_s": 70.0, "cause": "obstacle"}],  # its edge 154 m, the leader 166 m
+        "avoidance_fleet_mate": 0, "formation_rms_error_m": 8.0,
         "virtual_obstacles": [{"sysid": 2, "t_s": 60.0, "xy_m": [480.0, 160.0]}],
         "leader_path": {"planner": "direct", "length_m": 1000.0, "min_clearance_m": None,
                         "plan_time_s": m["leader_path"]["plan_time_s"]},

@@ -3,9 +3,35 @@ formation laws, with the other vessels taken out (issue 5 items 5 and 7).
 
 The range sensor (OBSTACLE_DISTANCE, decoded by :func:`autopilot.mavlink.hil.decode_obstacle_distance`
 into metres) also sees the other vessels' hulls. Those are peers, not obstacles: every return
-within ``peer_mask_m`` of a fresh peer's position (dead-reckoned to the scan's time) is dropped
-before anything else looks at the returns, for the leader and the followers alike (peers keep
-apart by :func:`autopilot.formation.apf.peer_repulsion` instead).
+within the mask of a peer's position (dead-reckoned from its report's stamp to the scan's
+time) is dropped before anything else looks at the returns, for the leader and the followers
+alike (peers keep apart by :func:`autopilot.formation.apf.peer_repulsion` instead).
+
+**Fleet-mates are never obstacles** (issue 12): over a radio a report is late, and the peer
+has moved since, so the mask grows with the report's age a (:func:`peer_mask_m`):
+
+    mask(a) = min(PEER_MASK_M + PEER_MASK_GROWTH_MPS * a, PEER_MASK_MAX_M)   for a <= PEER_MASK_HORIZON_S
+
+and no mask beyond the horizon. The numbers: ``PEER_MASK_M`` (parameter, 30 m) is the hull's
+collision radius (7.5 m) plus the sensor's quantisation (two 5-degree sectors at 200 m are 17 m
+apart) and position noise; the growth, 6 m/s, bounds the dead-reckoning error of a vessel that
+changes its velocity while its report is on the air: a full-rudder turn at 15 kn (45 m radius,
+v^2/R = 1.3 m/s^2) is off its straight dead-reckoned line by a t^2/2 = 23 m after 6 s, well
+under 6 m/s * 6 s = 36 m, and a follower sprinting to its slot at 25 kn that bends its course by
+28 degrees drifts sideways at 6 m/s (4 m/s, the 15-kn turn alone, was measured to leave fleet-mate
+episodes while the followers converged through 6-s outages); the bound, 75 m, is reached after
+7.5 s and stays well under the formation's 200 m spacing and the 200 m sensing range, so a mask
+never hides the sector where another vessel or an island is; the horizon, 30 s: a radio's
+Gilbert-Elliott outages of mean 6 s last 26-34 s now and then (the worst peer ages measured in
+paper-obstacles with 6-s outages every 30 s), beyond which the peer's report no longer places it.
+
+A fleet-mate whose report is stale (older than ``PEER_TIMEOUT_S``, or never heard) is also
+*expected in its slot* about the leader (:func:`expected_in_slots_xy_m`: the leader's own
+position and course for the leader; the leader's estimate, dead-reckoned along its route, for a
+follower), and its hull is masked within ``PEER_MASK_MAX_M`` of there: in formation a follower
+is within the 20 m tolerance of its slot, and the leader's estimate along its route drifts
+slowly, so a fleet-mate unheard through a long outage (the Gilbert-Elliott bursts of a radio
+last 30 s now and then, past the horizon) is still not an obstacle.
 
 Pipeline (:meth:`Lookout.view`):
 
@@ -25,17 +51,24 @@ Frames: local, x east, y north, metres.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from autopilot.formation.slots import slot_offset_xy_m
 from autopilot.formation.obstacles import chart_points_within, cluster_labels, nearest_per_cluster, sectors_to_points
 from autopilot.navigation.chart import Chart
 from autopilot.state import SectorScan
 
 #: A scan older than this (simulation seconds) than the navigation state shows nothing.
 SCAN_TIMEOUT_S = 0.5
+#: Growth of a peer's mask with its report's age, m/s (see the module's docstring).
+PEER_MASK_GROWTH_MPS = 6.0
+#: The largest peer mask, m.
+PEER_MASK_MAX_M = 75.0
+#: A peer report older than this masks nothing, s.
+PEER_MASK_HORIZON_S = 30.0
 #: Returns closer than this to each other belong to one object, m (two 5-degree sectors at 200 m
 #: are 17 m apart; distinct obstacles in the scenarios are hundreds of metres apart).
 CLUSTER_LINK_M = 30.0
@@ -56,13 +89,36 @@ class Obstacles:
         return len(self.xy_m)
 
 
-def without_peers(points_xy_m: np.ndarray, peers_xy_m: Sequence[Sequence[float]], *, mask_m: float) -> np.ndarray:
-    """The points (N x 2) farther than ``mask_m`` from every peer position (M x 2), metres."""
-    if len(points_xy_m) == 0 or len(peers_xy_m) == 0 or mask_m <= 0.0:
+def peer_mask_m(age_s: float, *, base_m: float) -> float:
+    """The mask round a peer whose report is ``age_s`` old (its stamp to now), m:
+    ``min(base_m + PEER_MASK_GROWTH_MPS * age_s, max(PEER_MASK_MAX_M, base_m))`` up to
+    :data:`PEER_MASK_HORIZON_S`, 0 beyond (a negative age, a stamp slightly ahead, counts as 0)."""
+    if not age_s <= PEER_MASK_HORIZON_S:
+        return 0.0
+    return min(base_m + PEER_MASK_GROWTH_MPS * max(age_s, 0.0), max(PEER_MASK_MAX_M, base_m))
+
+
+def expected_in_slots_xy_m(*, leader_xy_m: Sequence[float], leader_course_rad: float,
+                           slots_fwd_stbd_m: Mapping[int, tuple[float, float]], sysids: Iterable[int],
+                           leader_sysid: int) -> list[np.ndarray]:
+    """Where the vessels ``sysids`` are expected if in formation, local m: the leader at
+    ``leader_xy_m``, each follower j at ``leader_xy_m + R(course) slot_j``
+    (:func:`autopilot.formation.slots.slot_offset_xy_m`)."""
+    leader = np.asarray(leader_xy_m, dtype=float)
+    return [leader if s == leader_sysid else leader + slot_offset_xy_m(slots_fwd_stbd_m[s], leader_course_rad)
+            for s in sysids if s == leader_sysid or s in slots_fwd_stbd_m]
+
+
+def without_peers(points_xy_m: np.ndarray, peers_xy_m: Sequence[Sequence[float]], *,
+                  mask_m: float | Sequence[float]) -> np.ndarray:
+    """The points (N x 2) farther than the mask from every peer position (M x 2), metres;
+    ``mask_m`` one radius for all, or one per peer."""
+    if len(points_xy_m) == 0 or len(peers_xy_m) == 0:
         return points_xy_m
     peers = np.asarray(peers_xy_m, dtype=float).reshape(-1, 2)
+    masks = np.broadcast_to(np.asarray(mask_m, dtype=float), (len(peers),))
     gap = np.hypot(points_xy_m[:, None, 0] - peers[None, :, 0], points_xy_m[:, None, 1] - peers[None, :, 1])
-    return points_xy_m[(gap > mask_m).all(axis=1)]
+    return points_xy_m[(gap > masks[None, :]).all(axis=1)]
 
 
 @dataclass(kw_only=True)
@@ -74,8 +130,12 @@ class Lookout:
     peer_mask_m: float
 
     def view(self, scan: SectorScan | None, *, time_s: float, own_xy_m: tuple[float, float], heading_rad: float,
-             peers_xy_m: Sequence[Sequence[float]]) -> Obstacles:
-        """What is around the vessel at ``time_s`` (see the module's pipeline)."""
+             peers_xy_m: Sequence[Sequence[float]], peers_age_s: Sequence[float] | None = None,
+             expected_xy_m: Sequence[Sequence[float]] = ()) -> Obstacles:
+        """What is around the vessel at ``time_s`` (see the module's pipeline): ``peers_xy_m``
+        the peers dead-reckoned to ``time_s``, ``peers_age_s`` their reports' ages (None: all
+        just stamped), which size their masks (:func:`peer_mask_m`); ``expected_xy_m`` where the
+        stale fleet-mates are expected (their slots), masked within ``PEER_MASK_MAX_M``."""
         fresh = scan is not None and abs(time_s - scan.time_s) <= SCAN_TIMEOUT_S
         returns = np.zeros((0, 2))
         if fresh:
@@ -83,7 +143,10 @@ class Lookout:
                                         angle_offset_deg=scan.angle_offset_deg, max_range_m=scan.max_range_m,
                                         own_xy_m=own_xy_m, frame_north_aligned=scan.north_aligned,
                                         heading_rad=heading_rad)
-            returns = without_peers(returns, peers_xy_m, mask_m=self.peer_mask_m)
+            ages = [0.0] * len(peers_xy_m) if peers_age_s is None else peers_age_s
+            masks = [peer_mask_m(a, base_m=self.peer_mask_m) for a in ages]
+            masks += [max(PEER_MASK_MAX_M, self.peer_mask_m)] * len(expected_xy_m)
+            returns = without_peers(returns, [*peers_xy_m, *expected_xy_m], mask_m=masks)
         points = returns[nearest_per_cluster(returns, own_xy_m=own_xy_m, link_m=CLUSTER_LINK_M)] if len(returns) \
             else returns
         radii = np.zeros(len(points))

@@ -11,6 +11,8 @@ pictures, from what the simulator wrote (``trajectory.csv``, ``sim-events.jsonl`
     VOBST x=<x_m> y=<y_m> [anything]    it added a virtual obstacle at (x_m, y_m)
     REPLAN x=<x_m> y=<y_m> [anything]   the leader found an obstacle about (x_m, y_m) that
                                         threatens its route, and re-plans round it
+    Leader lost: <action> [anything]    the lost-leader failsafe ("continuing on its route", "holding", "RTL")
+    Leader regained [anything]          ... and the leader is heard again
 
 Each may carry ``t=<seconds>`` (the vessel's simulation time of the event) among its words;
 without it the event's time is the vessel's latest ``time_boot_ms`` when the STATUSTEXT arrived.
@@ -20,6 +22,8 @@ The vessels write exactly these (:mod:`autopilot.formation.events`:
 ("avoidance entered: ...", "avoidance left ...", "virtual obstacle <side> (<x>,<y>)") are still
 read, for logs of earlier runs. Re-plans are not in ``metrics.json`` (its keys, README
 "Running a fleet", have none for them); :func:`replans` lists them.
+
+Episode causes, ``avoidance_fleet_mate``, ``formation_rms_error_m``: :mod:`autopilot.ground.formation_metrics`.
 
 **formation_converged_s**: the first time after which every follower stays within
 ``formation.tolerance_m`` of its slot until the end, not counting the samples inside that
@@ -43,6 +47,8 @@ from typing import Any
 import numpy as np
 
 from autopilot.formation.events import EventKind
+from autopilot.ground.formation_metrics import (episode_cause, formation_rms_error_m, min_obstacle_clearance_m,
+                                                min_vessel_separation_m)
 from autopilot.ground.radio_metrics import radio_metrics
 from autopilot.scenario import Scenario
 
@@ -59,8 +65,10 @@ FORMATION_ERROR_PICTURE = "formation-error.png"
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _T_WORD = re.compile(rf"(?:^|\s)t=({_NUMBER})(?:\s|$)")
 _AVOID = re.compile(r"^AVOID (enter|leave)\b")
+_CLEARANCE = re.compile(rf"\sobstacle ({_NUMBER}) m(?:\s|$)")
 _VOBST = re.compile(rf"^VOBST x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
 _REPLAN = re.compile(rf"^REPLAN x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
+_LEADER = re.compile(r"^Leader (?:lost: (continuing on its route|holding|RTL)|(regained))\b")
 _HUMAN_ENTER = re.compile(r"^avoidance entered\b")
 _HUMAN_LEAVE = re.compile(r"^avoidance left\b")
 _HUMAN_VOBST = re.compile(rf"^virtual obstacle\b.*\(\s*({_NUMBER})\s*,\s*({_NUMBER})\s*\)")
@@ -70,11 +78,15 @@ _HUMAN_VOBST = re.compile(rf"^virtual obstacle\b.*\(\s*({_NUMBER})\s*,\s*({_NUMB
 class FormationEvent:
     """A parsed formation STATUSTEXT: ``kind`` is :attr:`EventKind.AVOIDANCE_ENTERED`, :attr:`EventKind.AVOIDANCE_LEFT`,
     :attr:`EventKind.VIRTUAL_OBSTACLE` or :attr:`EventKind.REPLAN`; ``xy_m`` the virtual obstacle or the obstacle
-    re-planned round (local metres); ``t_s`` the time the text carries, if any."""
+    re-planned round (local metres); ``t_s`` the time the text carries, if any; :attr:`EventKind.LEADER_LOST`
+    carries the failsafe's ``action`` (its words), :attr:`EventKind.LEADER_REGAINED` none."""
 
     kind: EventKind
     xy_m: tuple[float, float] | None = None
     t_s: float | None = None
+    action: str | None = None
+    #: AVOIDANCE_ENTERED: the nearest obstacle's clearance the follower reported, m
+    clearance_m: float | None = None
 
 
 def parse_event_text(text: str) -> FormationEvent | None:
@@ -84,11 +96,18 @@ def parse_event_text(text: str) -> FormationEvent | None:
     t_match = _T_WORD.search(text)
     t_s = float(t_match.group(1)) if t_match else None
     if m := _AVOID.match(text):
-        return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED if m.group(1) == "enter" else EventKind.AVOIDANCE_LEFT, t_s=t_s)
+        if m.group(1) == "leave":
+            return FormationEvent(kind=EventKind.AVOIDANCE_LEFT, t_s=t_s)
+        c = _CLEARANCE.search(text)
+        return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, t_s=t_s, clearance_m=float(c.group(1)) if c else None)
     if m := _VOBST.match(text):
         return FormationEvent(kind=EventKind.VIRTUAL_OBSTACLE, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
     if m := _REPLAN.match(text):
         return FormationEvent(kind=EventKind.REPLAN, xy_m=(float(m.group(1)), float(m.group(2))), t_s=t_s)
+    if m := _LEADER.match(text):
+        if m.group(2):
+            return FormationEvent(kind=EventKind.LEADER_REGAINED, t_s=t_s)
+        return FormationEvent(kind=EventKind.LEADER_LOST, action=m.group(1), t_s=t_s)
     if _HUMAN_ENTER.match(text):
         return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, t_s=t_s)
     if _HUMAN_LEAVE.match(text):
@@ -111,11 +130,12 @@ def avoiding_now(events: Iterable[Any]) -> bool:
 
 @dataclass(frozen=True, kw_only=True)
 class Episode:
-    """One avoidance episode of a follower, simulation seconds."""
+    """One avoidance episode of a follower, simulation seconds; ``clearance_m`` the one it reported at its start."""
 
     sysid: int
     start_s: float
     end_s: float
+    clearance_m: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {"sysid": self.sysid, "start_s": self.start_s, "end_s": self.end_s}
@@ -125,7 +145,7 @@ def avoidance_episodes(events: Iterable[Mapping[str, Any]], *, end_s: float) -> 
     """Pair each follower's "enter" with its next "leave" (``events``: dicts with ``sysid``,
     ``t_s``, ``text``, in arrival order); an episode still open at the end closes at ``end_s``.
     A second "enter" while open, or a "leave" while closed, is ignored."""
-    open_since: dict[int, float] = {}
+    open_since: dict[int, tuple[float, float | None]] = {}
     episodes = []
     for e in events:
         parsed = parse_event_text(str(e.get("text", "")))
@@ -136,10 +156,11 @@ def avoidance_episodes(events: Iterable[Mapping[str, Any]], *, end_s: float) -> 
             continue
         sysid = int(e["sysid"])
         if parsed.kind == EventKind.AVOIDANCE_ENTERED and sysid not in open_since:
-            open_since[sysid] = t
+            open_since[sysid] = (t, parsed.clearance_m)
         elif parsed.kind == EventKind.AVOIDANCE_LEFT and sysid in open_since:
-            episodes.append(Episode(sysid=sysid, start_s=open_since.pop(sysid), end_s=t))
-    episodes += [Episode(sysid=s, start_s=t, end_s=max(t, end_s)) for s, t in open_since.items()]
+            start, clearance = open_since.pop(sysid)
+            episodes.append(Episode(sysid=sysid, start_s=start, end_s=t, clearance_m=clearance))
+    episodes += [Episode(sysid=s, start_s=t, end_s=max(t, end_s), clearance_m=c) for s, (t, c) in open_since.items()]
     return sorted(episodes, key=lambda ep: (ep.start_s, ep.sysid))
 
 
@@ -300,6 +321,8 @@ def build_metrics(
         track = tracks.get(s)
         errors = track.slot_error_m[np.isfinite(track.slot_error_m)] if track is not None else np.array([])
         final_errors[str(s)] = float(errors[-1]) if len(errors) else None
+    causes = [episode_cause(scenario=scenario, tracks=tracks, sysid=ep.sysid, start_s=ep.start_s,
+                            clearance_m=ep.clearance_m) for ep in episodes]
     collisions = [{"sysid": int(e["sysid"]), "with": str(e["with"]), "t_s": float(e["t_s"])}
                   for e in sim_events if e.get("kind") == "collision"]
     metrics = {
@@ -310,12 +333,15 @@ def build_metrics(
         "realtime_factor": sim_time_s / wall_time_s if wall_time_s > 0 else None,
         "collisions": collisions,
         "min_obstacle_clearance_m": _finite(summary.get("min_obstacle_clearance_m",
-                                                        _min_obstacle_clearance_m(scenario, tracks))),
-        "min_vessel_separation_m": _finite(summary.get("min_vessel_separation_m", _min_separation_m(tracks))),
+                                                        min_obstacle_clearance_m(scenario, tracks))),
+        "min_vessel_separation_m": _finite(summary.get("min_vessel_separation_m", min_vessel_separation_m(tracks))),
         "formation_converged_s": formation_converged_s(
             tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m, episodes=episodes),
         "formation_error_final_m": final_errors,
-        "avoidance": [ep.as_dict() for ep in episodes],
+        "avoidance": [{**ep.as_dict(), "cause": c} for ep, c in zip(episodes, causes)],
+        "avoidance_fleet_mate": causes.count("fleet_mate"),
+        "formation_rms_error_m": formation_rms_error_m(
+            tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m, episodes=episodes),
         "virtual_obstacles": virtual_obstacles(gcs_events),
         "leader_path": dict(leader_path) if leader_path is not None else leader_path_metrics(scenario),
         "radio": radio_metrics(summary.get("radio"), scenario=scenario),
@@ -343,32 +369,6 @@ def _finite(value: Any) -> float | None:
         return None
     value = float(value)
     return value if math.isfinite(value) else None
-
-
-def _min_separation_m(tracks: Mapping[int, Track]) -> float:
-    """Least centre-to-centre distance between two vessels at a common sample time."""
-    best = math.inf
-    ids = sorted(tracks)
-    for i, a in enumerate(ids):
-        for b in ids[i + 1:]:
-            ta, tb = tracks[a], tracks[b]
-            common, ia, ib = np.intersect1d(ta.t_s, tb.t_s, return_indices=True)
-            if len(common):
-                best = min(best, float(np.hypot(*(ta.xy_m[ia] - tb.xy_m[ib]).T).min()))
-    return best
-
-
-def _min_obstacle_clearance_m(scenario: Scenario, tracks: Mapping[int, Track]) -> float:
-    """Least distance from a sampled vessel position to an obstacle's edge or to land."""
-    best = math.inf
-    for track in tracks.values():
-        if not len(track.t_s):
-            continue
-        for o in scenario.obstacles:
-            gap = np.hypot(*(track.xy_m - np.asarray(o.xy_m)).T) - o.collision_radius_m
-            best = min(best, float(gap.min()))
-        best = min(best, float(scenario.chart.clearance_m(track.xy_m).min()))
-    return best
 
 
 # ------------------------------------------------------------------------------------------------
@@ -492,7 +492,7 @@ def write_report(
     write_metrics(out_dir / METRICS_FILE, metrics)
     if plots and (out_dir / TRAJECTORY_FILE).exists():
         tracks = read_trajectory(out_dir / TRAJECTORY_FILE)
-        episodes = [Episode(**ep) for ep in metrics["avoidance"]]
+        episodes = [Episode(sysid=ep["sysid"], start_s=ep["start_s"], end_s=ep["end_s"]) for ep in metrics["avoidance"]]
         draw_trajectory(out_dir / TRAJECTORY_PICTURE, scenario=scenario, tracks=tracks,
                         virtual_obstacles_xy_m=[v["xy_m"] for v in metrics["virtual_obstacles"]])
         draw_formation_error(out_dir / FORMATION_ERROR_PICTURE, scenario=scenario, tracks=tracks,
