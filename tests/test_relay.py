@@ -304,8 +304,10 @@ def test_vessel_3_beyond_the_leaders_range_gets_its_state_and_route_through_2(tm
         cores[s].start(0.0)
     radio = Radio(cores, key=key, deaf={frozenset({1, 3})})
     # the leader's state, 5 Hz for 3 s: 3 hears it only through 2, at the relay's rate (1 Hz)
+    # the leader's simulation time is the followers' host time here (they have no simulator): peers are
+    # dated by the sender's clock, so the two must agree
     for k in range(15):
-        radio.deliver(1, cores[1].receive(Link.SIM, hil(10.0 + 0.2 * k, (-500.0, -500.0)), ("127.0.0.1", 14500),
+        radio.deliver(1, cores[1].receive(Link.SIM, hil(0.2 * k, (-500.0, -500.0)), ("127.0.0.1", 14500),
                                           0.2 * k), 0.2 * k)
     assert not any(dst == 3 and src == 1 for dst, src, _ in radio.heard)  # 3 never hears 1 itself
     assert LEADER in cores[3].peers.fresh(cores[3].vessel_time_s(2.8), 3.0)
@@ -317,7 +319,7 @@ def test_vessel_3_beyond_the_leaders_range_gets_its_state_and_route_through_2(tm
     while now < 20.0 and cores[1].route_delivery.delivered(3) != 1:
         now += 0.1
         # the leader's simulator steps on (its route services run on its states' time)
-        radio.deliver(1, cores[1].receive(Link.SIM, hil(10.0 + now, (-500.0, -500.0)), ("127.0.0.1", 14500), now),
+        radio.deliver(1, cores[1].receive(Link.SIM, hil(now, (-500.0, -500.0)), ("127.0.0.1", 14500), now),
                       now)
         for s, core in cores.items():
             if (t := core.next_timer()) is not None and t <= now:
