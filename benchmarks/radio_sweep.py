@@ -19,8 +19,7 @@ Printed per cell (over its seeds): completion rate, collisions (total), least se
 least over the seeds, m; the vessels' ``PEER_SAFE_DIST`` is printed with the table), convergence
 time (mean over the runs that converged, s from the mission start; ``n/N`` converged) and its
 ratio to the ideal link's, the followers' RMS slot error (``formation_rms_error_m`` of
-metrics.json when the report has it, else computed here: the followers' slot errors after the
-first instant every follower is within tolerance, outside their own avoidance episodes), the
+metrics.json: from the convergence on, outside their own avoidance episodes), the
 avoidance episodes (mean) and the worst peer age a follower saw (mean over seeds of the worst
 follower, s). ``OUT/radio-sweep.png`` plots completion, collisions, least separation,
 convergence time and RMS error against loss (one line per latency; a row per scenario and burst
@@ -52,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.ground.report import Episode, avoidance_episodes, read_jsonl, read_trajectory
+from autopilot.ground.report import read_jsonl
 from autopilot.ports import free_fleet_ports
 from autopilot.scenario import RadioSpec, Scenario, load_scenario
 from autopilot.vessel.params import params_for_vessel
@@ -115,32 +114,9 @@ def grid(scenarios: list[str], *, losses: list[float], latencies: list[float], b
 # ------------------------------------------------------------------------------------------------
 # One run
 # ------------------------------------------------------------------------------------------------
-def rms_slot_error_m(scenario: Scenario, out_dir: Path, episodes: list[Episode]) -> float | None:
-    """The followers' RMS slot error, m, after the first instant all of them are within
-    ``formation.tolerance_m`` of their slots, outside each one's own avoidance episodes (None:
-    never all within)."""
-    tracks = read_trajectory(out_dir / "trajectory.csv")
-    followers = [v.sysid for v in scenario.followers]
-    if not followers:
-        return None
-    t = tracks[followers[0]].t_s
-    errors = np.array([tracks[f].slot_error_m for f in followers])  # followers x samples, one clock
-    avoiding = np.array([[any(e.sysid == f and e.start_s <= ti <= e.end_s for e in episodes) for ti in t]
-                         for f in followers])
-    together = np.flatnonzero(np.all((errors <= scenario.formation.tolerance_m) | avoiding, axis=0)
-                              & np.all(np.isfinite(errors), axis=0))
-    if not len(together):
-        return None
-    after = errors[:, together[0]:][~avoiding[:, together[0]:]]
-    after = after[np.isfinite(after)]
-    return float(np.sqrt(np.mean(after**2))) if len(after) else None
-
-
 def figures(scenario: Scenario, metrics: dict[str, Any], out_dir: Path, start_s: float) -> dict[str, Any]:
     """One run's figures for the table, from its metrics.json and files."""
-    episodes = avoidance_episodes(read_jsonl(out_dir / "gcs-events.jsonl"), end_s=metrics["sim_time_s"])
     conv = metrics["formation_converged_s"]
-    rms = metrics.get("formation_rms_error_m")
     radio = metrics.get("radio") or {}
     ages = [a for a in (radio.get("worst_peer_age_s") or {}).values()]
     return {
@@ -148,7 +124,7 @@ def figures(scenario: Scenario, metrics: dict[str, Any], out_dir: Path, start_s:
         "collisions": len(metrics["collisions"]),
         "min_separation_m": metrics["min_vessel_separation_m"],
         "converged_s": None if conv is None else conv - start_s,
-        "rms_error_m": rms if rms is not None else rms_slot_error_m(scenario, out_dir, episodes),
+        "rms_error_m": metrics["formation_rms_error_m"],
         "episodes": len(metrics["avoidance"]),
         "fleet_mate_episodes": metrics.get("avoidance_fleet_mate"),
         "worst_peer_age_s": None if not ages else (math.inf if any(a is None for a in ages) else max(ages)),

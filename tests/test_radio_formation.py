@@ -211,8 +211,8 @@ def test_a_late_report_still_masks_the_fleet_mates_hull():
 # ------------------------------------------------------------------------------------------------
 # the report: each episode's cause, formation_rms_error_m
 # ------------------------------------------------------------------------------------------------
-from autopilot.ground.formation_metrics import episode_cause, first_convergence_s, formation_rms_error_m  # noqa: E402
-from autopilot.ground.report import Episode, Track, build_metrics  # noqa: E402
+from autopilot.ground.formation_metrics import episode_cause, formation_rms_error_m  # noqa: E402
+from autopilot.ground.report import Episode, Track, build_metrics, formation_converged_s  # noqa: E402
 
 
 def _track(sysid, t, xy=None, err=None) -> Track:
@@ -223,20 +223,22 @@ def _track(sysid, t, xy=None, err=None) -> Track:
                  slot_error_m=err, modes=("FOLLOW",) * len(t))
 
 
-def test_the_rms_slot_error_counts_from_the_first_convergence_outside_the_episodes():
+def test_the_rms_slot_error_counts_from_the_convergence_outside_the_episodes():
     t = np.arange(7.0)
     tracks = {2: _track(2, t, err=[50, 30, 10, 3, 4, 3, 4]), 3: _track(3, t, err=[40, 15, 5, 4, 3, 4, 3])}
     episodes = [Episode(sysid=2, start_s=3.0, end_s=4.0)]
-    assert first_convergence_s(tracks, followers=[2, 3], tolerance_m=20.0, episodes=episodes) == 2.0
+    converged_s = formation_converged_s(tracks, followers=[2, 3], tolerance_m=20.0, episodes=episodes)
+    assert converged_s == 2.0
     # from t = 2: follower 2's 10, 3, 4 (3 and 4 s are its episode's) and follower 3's 5, 4, 3, 4, 3
     expected = math.sqrt((100 + 9 + 16 + 25 + 16 + 9 + 16 + 9) / 8)
-    assert formation_rms_error_m(tracks, followers=[2, 3], tolerance_m=20.0, episodes=episodes) == \
+    assert formation_rms_error_m(tracks, followers=[2, 3], converged_s=converged_s, episodes=episodes) == \
         pytest.approx(expected) == pytest.approx(5.0)
-    # an episode excuses a follower out of tolerance: converged at t = 1 then
-    assert first_convergence_s(tracks, followers=[2, 3], tolerance_m=20.0,
-                               episodes=[Episode(sysid=2, start_s=0.5, end_s=1.5)]) == 1.0
-    never = {2: _track(2, t, err=[50] * 7), 3: tracks[3]}
-    assert formation_rms_error_m(never, followers=[2, 3], tolerance_m=20.0, episodes=[]) is None
+    # out of tolerance again after the first entry (a return to the slot after an episode): counted from the end of it
+    again = {2: _track(2, t, err=[50, 10, 30, 3, 4, 3, 4]), 3: tracks[3]}
+    assert formation_converged_s(again, followers=[2, 3], tolerance_m=20.0, episodes=[]) == 3.0
+    assert formation_rms_error_m(again, followers=[2, 3], converged_s=3.0, episodes=[]) == \
+        pytest.approx(math.sqrt((9 + 16 + 9 + 16 + 16 + 9 + 16 + 9) / 8))
+    assert formation_rms_error_m(tracks, followers=[2, 3], converged_s=None, episodes=[]) is None
 
 
 @pytest.fixture(scope="module")

@@ -26,14 +26,16 @@ caused by a fleet-mate is a follower that took a fleet-mate's hull for an unknow
 ``avoidance_fleet_mate`` in metrics.json counts them (it should be 0: the lookout masks
 fleet-mates).
 
-**formation_rms_error_m** (:func:`formation_rms_error_m`): the first convergence t0 is the
-first sample time at which every follower is within ``formation.tolerance_m`` of its slot or
-inside one of its avoidance episodes; then
+**formation_rms_error_m** (:func:`formation_rms_error_m`): from the formation's convergence t0
+(metrics.json's ``formation_converged_s``: the first time after which every follower stays
+within ``formation.tolerance_m`` of its slot, outside its own avoidance episodes, until the end)
 
     rms = sqrt( mean over followers' samples with t >= t0, outside their episodes, of e^2 )
 
-with e the slot error of trajectory.csv (the simulator's ground truth). None if the followers
-never converged (or there is no follower, or no sample to average).
+with e the slot error of trajectory.csv (the simulator's ground truth): how tightly the formed
+formation holds its slots. None if it never converged (or there is no follower, or no sample
+to average). The returns to the slots after an avoidance episode are not formation keeping:
+they are before t0 when they leave the tolerance.
 """
 
 from __future__ import annotations
@@ -123,32 +125,17 @@ def _excused(t_s: np.ndarray, sysid: int, episodes: Sequence[Episode]) -> np.nda
     return out
 
 
-def first_convergence_s(tracks: Mapping[int, Track], *, followers: Sequence[int], tolerance_m: float,
-                        episodes: Sequence[Episode]) -> float | None:
-    """The first sample time common to every follower at which each is within ``tolerance_m``
-    or inside its own avoidance episode; None if never (or no follower)."""
-    if not followers or any(s not in tracks or not len(tracks[s].t_s) for s in followers):
-        return None
-    ok_times = None
-    for sysid in followers:
-        track = tracks[sysid]
-        ok = (track.slot_error_m <= tolerance_m) | _excused(track.t_s, sysid, episodes)
-        times = track.t_s[ok]
-        ok_times = times if ok_times is None else np.intersect1d(ok_times, times)
-    return float(ok_times[0]) if len(ok_times) else None
-
-
-def formation_rms_error_m(tracks: Mapping[int, Track], *, followers: Sequence[int], tolerance_m: float,
+def formation_rms_error_m(tracks: Mapping[int, Track], *, followers: Sequence[int], converged_s: float | None,
                           episodes: Sequence[Episode]) -> float | None:
-    """The followers' RMS slot error after the first convergence, outside their episodes, m
-    (see the module's docstring); None if never converged."""
-    t0 = first_convergence_s(tracks, followers=followers, tolerance_m=tolerance_m, episodes=episodes)
-    if t0 is None:
+    """The followers' RMS slot error from ``converged_s`` (metrics.json's
+    ``formation_converged_s``) on, outside their own episodes, m (see the module's docstring);
+    None if never converged (or no sample to average)."""
+    if converged_s is None or not followers:
         return None
     squares = []
     for sysid in followers:
         track = tracks[sysid]
-        keep = (track.t_s >= t0) & ~_excused(track.t_s, sysid, episodes) & np.isfinite(track.slot_error_m)
+        keep = (track.t_s >= converged_s) & ~_excused(track.t_s, sysid, episodes) & np.isfinite(track.slot_error_m)
         squares.append(track.slot_error_m[keep] ** 2)
     samples = np.concatenate(squares)
     return float(math.sqrt(samples.mean())) if len(samples) else None

@@ -20,9 +20,7 @@ The vessels write exactly these (:mod:`autopilot.formation.events`:
 ``AVOID enter t=<s> obstacle <m> m``, ``AVOID leave t=<s> after <s> s``,
 ``VOBST x=<m> y=<m> t=<s> <side>``, ``REPLAN x=<m> y=<m> r=<m> t=<s>``). Older texts
 ("avoidance entered: ...", "avoidance left ...", "virtual obstacle <side> (<x>,<y>)") are still
-read, for logs of earlier runs. Re-plans are not in ``metrics.json`` (its keys, README
-"Running a fleet", have none for them); :func:`replans` lists them.
-
+read, for logs of earlier runs. Re-plans are not in ``metrics.json``; :func:`replans` lists them.
 Episode causes, ``avoidance_fleet_mate``, ``formation_rms_error_m``: :mod:`autopilot.ground.formation_metrics`.
 
 **formation_converged_s**: the first time after which every follower stays within
@@ -321,6 +319,8 @@ def build_metrics(
         track = tracks.get(s)
         errors = track.slot_error_m[np.isfinite(track.slot_error_m)] if track is not None else np.array([])
         final_errors[str(s)] = float(errors[-1]) if len(errors) else None
+    converged_s = formation_converged_s(tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m,
+                                        episodes=episodes)
     causes = [episode_cause(scenario=scenario, tracks=tracks, sysid=ep.sysid, start_s=ep.start_s,
                             clearance_m=ep.clearance_m) for ep in episodes]
     collisions = [{"sysid": int(e["sysid"]), "with": str(e["with"]), "t_s": float(e["t_s"])}
@@ -335,13 +335,12 @@ def build_metrics(
         "min_obstacle_clearance_m": _finite(summary.get("min_obstacle_clearance_m",
                                                         min_obstacle_clearance_m(scenario, tracks))),
         "min_vessel_separation_m": _finite(summary.get("min_vessel_separation_m", min_vessel_separation_m(tracks))),
-        "formation_converged_s": formation_converged_s(
-            tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m, episodes=episodes),
+        "formation_converged_s": converged_s,
         "formation_error_final_m": final_errors,
         "avoidance": [{**ep.as_dict(), "cause": c} for ep, c in zip(episodes, causes)],
         "avoidance_fleet_mate": causes.count("fleet_mate"),
-        "formation_rms_error_m": formation_rms_error_m(
-            tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m, episodes=episodes),
+        "formation_rms_error_m": formation_rms_error_m(tracks, followers=followers, converged_s=converged_s,
+                                                       episodes=episodes),
         "virtual_obstacles": virtual_obstacles(gcs_events),
         "leader_path": dict(leader_path) if leader_path is not None else leader_path_metrics(scenario),
         "radio": radio_metrics(summary.get("radio"), scenario=scenario),
