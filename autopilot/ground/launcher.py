@@ -296,12 +296,12 @@ async def fly_scenario(
         if on_tick is not None:
             on_tick()
         lead = gcs.vessels.get(leader)
-        if ground.mission_complete(lead, last_seq=last_seq) and held_end_reached(processes):
+        if ground.mission_complete(lead, last_seq=last_seq):  # a claim: the ground truth must agree
             at_goal, distance_m = (True, None) if trajectory_path is None else leader_at_goal(
                 trajectory_path, sysid=leader, goal_xy_m=goal_xy_m, radius_m=scenario.mission.acceptance_radius_m)
-            if at_goal:
+            if at_goal and held_end_reached(processes):
                 return Outcome(completed=True, reason="mission complete: the leader reached its last waypoint")
-            if not doubted:
+            if not at_goal and not doubted:
                 doubted = True
                 where = "no position" if distance_m is None else f"the leader {distance_m:.0f} m from it"
                 note(f"the leader reports the mission complete, but the simulator has {where}: watching on")

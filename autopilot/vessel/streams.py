@@ -88,7 +88,9 @@ class StreamSchedule:
         for name, period_s in self.periods_s.items():
             period_us = time_usec_of(period_s)
             nxt = self._next_us.get(name)
-            if nxt is None or now_us >= nxt or now_us < nxt - 2 * period_us:  # (clock went back: restart)
+            # due from the deadline's own float on (a HIL time_usec * 1e-6 equals it exactly; nothing
+            # is due before the time next_due_s says, as the vessel's next_timer promises)
+            if nxt is None or now_s >= nxt * 1e-6 or now_us < nxt - 2 * period_us:  # (clock went back: restart)
                 out.append(name)
                 # keep the grid (no drift) unless far behind
                 self._next_us[name] = now_us + period_us if nxt is None or now_us - nxt > period_us \
