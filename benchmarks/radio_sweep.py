@@ -186,6 +186,7 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "converged_n": len(conv), "converged_s": float(np.mean(conv)) if conv else None,
         "rms_error_m": float(np.mean(rms)) if rms else None, "episodes": float(np.mean([r["episodes"] for r in runs])),
         "worst_peer_age_s": float(np.mean(ages)) if ages else None,
+        "fleet_mate_episodes": sum(r.get("fleet_mate_episodes") or 0 for r in runs),
     }
 
 
@@ -211,6 +212,63 @@ def table(cells: list[Cell], by_cell: dict[Cell, dict[str, Any]]) -> str:
                      f"{f(a['min_separation_m'], '.1f'):>9} {conv:>7} {f(ratio, '.3f'):>10} "
                      f"{f(a['rms_error_m'], '.2f'):>6} {a['episodes']:>8.1f} {f(a['worst_peer_age_s'], '.1f'):>6}")
     return "\n".join(lines)
+
+
+def markdown(cells: list[Cell], by_cell: dict[Cell, dict[str, Any]], *, peer_safe_dist_m: float) -> str:
+    """The sweep as Markdown for the README: per scenario and burst setting, a matrix of loss
+    (rows) against latency (columns); each cell ``conv/ideal · RMS m``, with the collisions
+    (``coll N``), the runs that completed or converged when not all did, and the least separation
+    when below PEER_SAFE_DIST; then the ideal link's and the stated conditions' line."""
+    def cell_text(a: dict[str, Any] | None, ideal_s: float | None) -> str:
+        if a is None:
+            return ""
+        parts = []
+        if a["converged_s"] is not None and ideal_s:
+            parts.append(f"{a['converged_s'] / ideal_s:.2f}")
+        parts.append("never" if a["converged_n"] == 0 else "" if a["rms_error_m"] is None else f"{a['rms_error_m']:.1f} m")
+        if 0 < a["converged_n"] < a["n"]:
+            parts.append(f"conv {a['converged_n']}/{a['n']}")
+        if a["completion"] < 1.0:
+            parts.append(f"done {round(a['completion'] * a['n'])}/{a['n']}")
+        if a["collisions"]:
+            parts.append(f"**coll {a['collisions']}**")
+        if a["fleet_mate_episodes"]:
+            parts.append(f"fleet-mate episodes {a['fleet_mate_episodes']}")
+        if a["min_separation_m"] is not None and a["min_separation_m"] < peer_safe_dist_m:
+            parts.append(f"sep {a['min_separation_m']:.0f} m")
+        return " · ".join(p for p in parts if p)
+
+    out = []
+    for sc in dict.fromkeys(c.scenario for c in cells):
+        ideal = by_cell.get(Cell(scenario=sc, label="ideal"))
+        ideal_s = ideal["converged_s"] if ideal else None
+        if ideal is not None:
+            out.append(f"**{sc}**, ideal link: converged at {ideal_s or 0:.0f} s, RMS "
+                       f"{ideal['rms_error_m'] or 0:.1f} m, {ideal['episodes']:.0f} avoidance episodes, least "
+                       f"separation {ideal['min_separation_m'] or 0:.0f} m.")
+        stated = next((c for c in cells if c.scenario == sc and c.label == "stated"), None)
+        if stated is not None and stated in by_cell:
+            a = by_cell[stated]
+            out.append(f"Stated conditions (loss 30 %, 0.5 + 0.2 s, bursts): {cell_text(a, ideal_s)}; episodes "
+                       f"{a['episodes']:.1f}, least separation {a['min_separation_m'] or 0:.0f} m.")
+        for bursts in (False, True):
+            mine = [c for c in cells if c.scenario == sc and c.bursts == bursts and c.loss_pct is not None]
+            lats = sorted({c.latency_s for c in mine})
+            losses = sorted({c.loss_pct for c in mine})
+            if not mine:
+                continue
+            find = {(c.loss_pct, c.latency_s): c for c in mine}
+            out.append("")
+            out.append(f"{sc}, bursts {'on (2 s every 30 s)' if bursts else 'off'}: convergence time / the ideal "
+                       "link's · RMS slot error")
+            out.append("")
+            out.append("| loss \\ latency | " + " | ".join(f"{v:g} s" for v in lats) + " |")
+            out.append("|---|" + "---|" * len(lats))
+            for loss in losses:
+                row = [cell_text(by_cell.get(find.get((loss, lat))), ideal_s) for lat in lats]
+                out.append(f"| {loss:g} % | " + " | ".join(row) + " |")
+        out.append("")
+    return "\n".join(out)
 
 
 def plot(path: Path, cells: list[Cell], by_cell: dict[Cell, dict[str, Any]], *, peer_safe_dist_m: float) -> None:
@@ -254,6 +312,20 @@ def _numbers(text: str) -> list[float]:
     return [float(x) for x in text.split(",") if x.strip()]
 
 
+def report_again(path: Path, *, out: Path) -> int:
+    """The table, the figure and the Markdown of a finished sweep (its radio-sweep.json)."""
+    results = json.loads(path.read_text())["runs"]
+    cells = list(dict.fromkeys(Cell(**r["cell"]) for r in results))
+    by_cell = {c: aggregate([r for r in results if Cell(**r["cell"]) == c]) for c in cells}
+    safe_m = params_for_vessel(load_scenario(MISSIONS / f"{cells[0].scenario}.toml"))["PEER_SAFE_DIST"]
+    print(table(cells, by_cell))
+    out.mkdir(parents=True, exist_ok=True)
+    plot(out / "radio-sweep.png", cells, by_cell, peer_safe_dist_m=safe_m)
+    (out / "radio-sweep.md").write_text(markdown(cells, by_cell, peer_safe_dist_m=safe_m) + "\n")
+    print(f"\n{out / 'radio-sweep.png'}, {out / 'radio-sweep.md'}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenarios", default="paper-obstacles,paper-formation")
@@ -267,7 +339,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="default: a new folder under the system's temp")
     ap.add_argument("--udp-spot", type=int, default=0, metavar="N")
+    ap.add_argument("--from-json", type=Path, default=None, metavar="FILE",
+                    help="no flights: the table, figure and Markdown again from a sweep's radio-sweep.json")
     args = ap.parse_args(argv)
+    if args.from_json is not None:
+        return report_again(args.from_json, out=args.out or args.from_json.parent)
 
     bursts = [{"off": False, "on": True}[b.strip()] for b in args.bursts.split(",") if b.strip()]
     cells = grid([s.strip() for s in args.scenarios.split(",") if s.strip()], losses=_numbers(args.loss),
@@ -292,7 +368,8 @@ def main(argv: list[str] | None = None) -> int:
     print(table(cells, by_cell))
     (out / "radio-sweep.json").write_text(json.dumps({"runs": results}, indent=1, default=str) + "\n")
     plot(out / "radio-sweep.png", cells, by_cell, peer_safe_dist_m=safe_m)
-    print(f"\n{out / 'radio-sweep.png'}, {out / 'radio-sweep.json'}")
+    (out / "radio-sweep.md").write_text(markdown(cells, by_cell, peer_safe_dist_m=safe_m) + "\n")
+    print(f"\n{out / 'radio-sweep.png'}, {out / 'radio-sweep.json'}, {out / 'radio-sweep.md'}")
     if args.udp_spot:
         spot = sorted((c for c in cells if c.loss_pct is not None), key=lambda c: c.label != "stated")[:args.udp_spot]
         print("\nUDP spot check (fleetpilot run --speedup max, seed 0) beside the in-process fleet:")
