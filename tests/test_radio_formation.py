@@ -275,6 +275,20 @@ def test_the_cause_is_what_the_follower_reported_seeing_not_merely_the_nearest(o
     assert episode_cause(**kw) == "fleet_mate"  # no clearance said: the nearest
 
 
+def test_a_tie_between_a_fleet_mate_and_an_obstacle_is_the_obstacles(obstacle_scenario):
+    """The obstacle's edge 199 m north; a fleet-mate's hull 198.5 m west and 198.6 m reported:
+    the fleet-mate matches better by 0.3 m, within CAUSE_TIE_M, which is no evidence of a
+    fleet-mate taken for an obstacle. With the hull 192.5 m off and 192.5 m reported (the
+    obstacle 6.5 m off the report) it is the fleet-mate's."""
+    from autopilot.ground.formation_metrics import CAUSE_TIE_M
+    assert CAUSE_TIE_M >= 0.3
+    follower = _track(2, [0.0, 1.0], xy=[(-800.0, -249.0)] * 2)
+    for mate_x, reported_m, cause in ((-1006.0, 198.6, "obstacle"), (-1000.0, 192.5, "fleet_mate")):
+        tracks = {1: _track(1, [0.0, 1.0], xy=[(mate_x, -249.0)] * 2), 2: follower}
+        assert episode_cause(scenario=obstacle_scenario, tracks=tracks, sysid=2, start_s=0.5,
+                             clearance_m=reported_m) == cause, mate_x
+
+
 def test_metrics_json_has_the_causes_the_fleet_mate_count_and_the_rms_error(obstacle_scenario, tmp_path):
     rows = ["t_s,sysid,x_m,y_m,course_deg,speed_mps,slot_error_m,mode"]
     for k in range(6):

@@ -19,7 +19,8 @@ a range sensor measures, to the nearest edge:
 The cause is the one of these whose distance is nearest to the clearance the follower reported
 when it entered (``AVOID enter ... obstacle <m> m``: what its own sensor showed it), else (no
 clearance reported) the nearest: ``"fleet_mate"``, ``"obstacle"`` or ``"land"``; ``"none"`` if
-nothing is in range. Matching the reported clearance matters in a V: the fleet-mates 200 m
+nothing is in range. A fleet-mate is the cause only when no obstacle or land matches within
+:data:`CAUSE_TIE_M` of it (a tie is not evidence of a fleet-mate taken for an obstacle). Matching the reported clearance matters in a V: the fleet-mates 200 m
 apart are 192.5 m from a follower's hull to theirs, inside the 200 m range, and an obstacle that
 comes into range at 199 m is then not the nearest thing but is what the follower saw. An episode
 caused by a fleet-mate is a follower that took a fleet-mate's hull for an unknown obstacle:
@@ -57,6 +58,13 @@ HULL_RADIUS_M = 7.5
 #: Added to the sensing range when looking for an episode's cause, m: trajectory.csv is sampled
 #: every second, the sensor's sectors are 5 degrees wide.
 RANGE_SLACK_M = 20.0
+#: An obstacle (or land) that matches the follower's reported clearance within this of the best
+#: matching fleet-mate is the cause, m: two things that far apart cannot be told from one another
+#: by the 1-s samples of trajectory.csv and a clearance reported in whole metres, and a fleet-mate
+#: is counted only when it alone explains the episode (seen: an obstacle edge and a fleet-mate's
+#: hull both 199.2 m from a follower when its obstacle 1 came into range, at the time and place
+#: it comes into range in every run).
+CAUSE_TIE_M = 2.0
 #: The causes an episode may have.
 CAUSES = ("fleet_mate", "obstacle", "land", "none")
 
@@ -114,7 +122,12 @@ def episode_cause(*, scenario: Scenario, tracks: Mapping[int, Track], sysid: int
     if not in_range:
         return "none"
     target = 0.0 if clearance_m is None else clearance_m
-    return min(in_range, key=lambda cd: abs(cd[1] - target))[0]
+    cause, best_m = min(in_range, key=lambda cd: abs(cd[1] - target))
+    if cause == "fleet_mate":  # only when a fleet-mate alone explains what the follower saw
+        others = [abs(d - target) for c, d in in_range if c != "fleet_mate"]
+        if others and min(others) <= abs(best_m - target) + CAUSE_TIE_M:
+            return min((cd for cd in in_range if cd[0] != "fleet_mate"), key=lambda cd: abs(cd[1] - target))[0]
+    return cause
 
 
 def _excused(t_s: np.ndarray, sysid: int, episodes: Sequence[Episode]) -> np.ndarray:
