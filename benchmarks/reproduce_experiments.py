@@ -152,15 +152,16 @@ def _metres(value: float | None) -> str:
     return "unbounded" if value is None else f"{value:.0f} m"
 
 
-def _spread(values: list[float | None], *, scale: float, unit: str, digits: int) -> str:
+def _spread(values: list[float | None], *, scale: float, unit: str, digits: int, none: str = "never") -> str:
+    """The range of ``values`` (None: ``none``, e.g. never converged, or an unbounded distance)."""
     known = [v for v in values if v is not None]
     missing = len(values) - len(known)
     if not known:
-        return "never" if values else "-"
+        return none if values else "-"
     low, high = min(known) / scale, max(known) / scale
     text = f"{low:.{digits}f} {unit}" if round(low, digits) == round(high, digits) else \
         f"{low:.{digits}f}-{high:.{digits}f} {unit}"
-    return text + (f" ({missing} never)" if missing else "")
+    return text + (f" ({missing} {none})" if missing else "")
 
 
 def _sequences(results: list[RunResult]) -> str:
@@ -197,9 +198,9 @@ def experiment_section(*, paper: PaperExperiment, results: list[RunResult], pict
          _spread([v["t_s"] for r in done for v in r.metrics["virtual_obstacles"]], scale=60.0, unit="min",
                  digits=1) + f" ({sum(len(c) for c in col('virtual_obstacles'))} in {n} runs)"),
         ("least clearance from obstacles and land", "-", _metres(first["min_obstacle_clearance_m"]),
-         _spread(col("min_obstacle_clearance_m"), scale=1.0, unit="m", digits=0)),
+         _spread(col("min_obstacle_clearance_m"), scale=1.0, unit="m", digits=0, none="unbounded")),
         ("least separation between vessels", "-", _metres(first["min_vessel_separation_m"]),
-         _spread(col("min_vessel_separation_m"), scale=1.0, unit="m", digits=0)),
+         _spread(col("min_vessel_separation_m"), scale=1.0, unit="m", digits=0, none="unbounded")),
         ("leader's FMS route length", "-", f"{first['leader_path']['length_m'] / 1000.0:.2f} km",
          _spread([r.metrics["leader_path"]["length_m"] for r in done], scale=1000.0, unit="km", digits=2)),
         ("final slot errors (sysid: m)", "-",
