@@ -35,7 +35,7 @@ What the vessel does, by link:
 The vessel's clock (:meth:`VesselCore.vessel_time_s`) is simulation time (HIL ``time_usec``)
 while states come within ``SIM_TIMEOUT_S``, else host time since :meth:`VesselCore.start`;
 telemetry rates and ``time_boot_ms`` use it, and so do the services on the vessel's clock (the
-route delivery and receiver, :meth:`VesselCore.vessel_clock_services`): while the simulator is
+route delivery and receiver, :attr:`VesselCore.clock_services`): while the simulator is
 live they are serviced after each HIL state's pilot step with ``now`` = the state's time (never
 from the host-clock :meth:`VesselCore.handle_timer`, so they act on the same simulation step in
 every run), from :meth:`VesselCore.handle_timer` on host time since start otherwise.
@@ -165,6 +165,10 @@ class VesselCore:
         self.route_delivery = RouteDelivery(self, followers=followers) if followers else None
         self.route_receiver = (None if self.pilot.follower is None
                                else RouteReceiver(self, leader=scenario.leader.sysid))
+        #: the services whose timers run on the vessel's clock (each with ``next_timer()`` and
+        #: ``handle_timer(out, now)``, vessel s; see the module's docstring)
+        self.clock_services: tuple[Any, ...] = tuple(s for s in (self.route_receiver, self.route_delivery)
+                                                     if s is not None)
         self.relay = Relay.for_vessel(scenario, sysid=sysid, relays=self.pilot.follower is not None)
         self.flight = FlightRecorder(self, store=store, resume=resume)
         self.nav: NavState | None = None
@@ -189,11 +193,6 @@ class VesselCore:
         if self.nav is not None and self.failsafes.sim_live(now):
             return self.nav.time_s
         return now - (now if self._boot_s is None else self._boot_s)
-
-    def vessel_clock_services(self) -> tuple[Any, ...]:
-        """The services whose timers run on the vessel's clock (each with ``next_timer()`` and
-        ``handle_timer(out, now)``, vessel s; see the module's docstring)."""
-        return tuple(s for s in (self.route_receiver, self.route_delivery) if s is not None)
 
     def home_item(self) -> MissionItemInt:
         lat, lon = self.chart.latlon_of(self.helm.home_xy_m)
@@ -246,9 +245,9 @@ class VesselCore:
             vessel_s = self.vessel_time_s(now)
             if self.lockstep.finished:
                 self.lockstep.apply_finished(out, now=now, vessel_s=vessel_s)
-            for service in self.vessel_clock_services():
+            for service in self.clock_services:
                 service.handle_timer(out, vessel_s)
-            self.telemetry.send_due(out, clock="wall", clock_s=now, time_s=self.vessel_time_s(now), now=now)
+            self.telemetry.send_due(out, clock="wall", clock_s=now, time_s=vessel_s, now=now)
         nxt = self._next_sim_heartbeat_s
         if nxt is not None and now >= nxt:
             self._next_sim_heartbeat_s = nxt + SIM_HEARTBEAT_PERIOD_S if now - nxt < SIM_HEARTBEAT_PERIOD_S \
@@ -265,7 +264,7 @@ class VesselCore:
                  self.missions.next_timer(), self.signing.next_timer(), self.lockstep.next_timer()]
         failsafes = self.failsafes
         if failsafes.last_state_s is None or failsafes.sim_lost:  # the vessel's clock is the host's since boot
-            times += [t + self._boot_s for s in self.vessel_clock_services() if (t := s.next_timer()) is not None]
+            times += [t + self._boot_s for s in self.clock_services if (t := s.next_timer()) is not None]
             if self.lockstep.finished:
                 times.append(self._boot_s)
         # wall-clock telemetry: once the simulator is silent, on the schedule (restarted on the switch)
@@ -378,7 +377,7 @@ class VesselCore:
         self.flight.resume_if_due(out, now)
         self.telemetry.send_due(out, clock="sim", clock_s=nav.time_s, time_s=nav.time_s, now=now)
         self.telemetry.send_peer_state(out, nav)
-        for service in self.vessel_clock_services():  # on the vessel's clock: this state's time
+        for service in self.clock_services:  # on the vessel's clock: this state's time
             due_s = service.next_timer()
             if due_s is not None and due_s <= nav.time_s:
                 service.handle_timer(out, nav.time_s)
@@ -406,20 +405,21 @@ class VesselCore:
         if src in self.peer_sysids and not self.peer_addresses.admit(src, addr, now):
             self.invalid_peer_messages += 1  # another address claiming a peer's sysid
             return
-        msg = self.relay.take(out, msg, self.vessel_time_s(now), params=self.params, key=self.signing.key)
+        vessel_s = self.vessel_time_s(now)
+        msg = self.relay.take(out, msg, vessel_s, params=self.params, key=self.signing.key)
         if msg is None:  # a duplicate, a refused or own relayed frame
             return
         src = msg.get_srcSystem()
         mtype = msg.get_type()
         if mtype == "NAMED_VALUE_INT":
             if self.route_receiver is not None and src == self.scenario.leader.sysid and msg.name == ROUTE_VERSION_NAME:
-                self.route_receiver.announcement(out, msg, self.vessel_time_s(now))
+                self.route_receiver.announcement(out, msg, vessel_s)
             return
         if mtype in PROTOCOL_MESSAGES and msg.target_system in (0, self.sysid):  # (a radio hears all)
             if self.route_receiver is not None:
-                self.route_receiver.handle(out, msg, addr, self.vessel_time_s(now))
+                self.route_receiver.handle(out, msg, addr, vessel_s)
             elif self.route_delivery is not None:
-                self.route_delivery.receive(out, msg, src, self.vessel_time_s(now))
+                self.route_delivery.receive(out, msg, src, vessel_s)
             return
         if mtype != "GLOBAL_POSITION_INT":
             return
@@ -427,10 +427,9 @@ class VesselCore:
             self.invalid_peer_messages += 1
             return
         report = decode_global_position_int(msg)
-        time_s = self.vessel_time_s(now)  # the receipt, on this vessel's clock
-        try:  # the sender's stamp (its vessel clock: simulation time) dates the state
+        try:  # the sender's stamp (its vessel clock: simulation time) dates the state; received on ours
             self.peers.update(PeerState(sysid=src, xy_m=self.chart.local_of(report.lat_deg, report.lon_deg),
                                         velocity_xy_mps=report.vel_en_mps, heading_rad=report.course_or_heading_rad,
-                                        time_s=report.time_s, received_s=time_s), now_s=time_s)
+                                        time_s=report.time_s, received_s=vessel_s), now_s=vessel_s)
         except ValueError:
             self.invalid_peer_messages += 1

@@ -52,7 +52,7 @@ if TYPE_CHECKING:
     from autopilot.vessel.core import VesselCore
 
 #: The route upload to one follower: the mission protocol's timeout (vessel s: simulation time
-#: while the simulator runs, see :meth:`autopilot.vessel.core.VesselCore.vessel_clock_services`) and
+#: while the simulator runs, see :attr:`autopilot.vessel.core.VesselCore.clock_services`) and
 #: retries; then the next push after the backoff (parameters RTE_RETRY_S, RTE_RETRY_MAX_S).
 ROUTE_TIMEOUT_S = 1.5
 ROUTE_RETRIES = 5
