@@ -332,3 +332,40 @@ def test_consensus_converges_on_any_graph_rooted_at_the_leader(case):
         slots_fwd_stbd_m=slots, listens_to=listens, gains=gains, duration_s=duration_s, step_s=step_s,
     )
     assert run.max_error_m()[-1] < tolerance_m, (listens, duration_s, {s: e[-1] for s, e in run.errors_m.items()})
+
+
+# ------------------------------------------------------------------------------------------------
+# the formation's shape (confined water): scale and the blend to a column
+# ------------------------------------------------------------------------------------------------
+def test_a_shaped_slot_is_the_scaled_blend_and_its_rate_is_the_derivative():
+    from autopilot.formation.slots import FormationShape, shaped_slot_fwd_stbd_m, shaped_slot_velocity_xy_mps
+
+    v, col = (-173.2, 100.0), (-200.0, 0.0)
+    assert shaped_slot_fwd_stbd_m(v, col, FormationShape()) == v
+    assert shaped_slot_fwd_stbd_m(v, col, FormationShape(scale=0.5, column=1.0)) == (-100.0, 0.0)
+    assert shaped_slot_fwd_stbd_m(v, col, FormationShape(scale=0.5, column=0.5)) == pytest.approx((-93.3, 25.0))
+
+    def offset(t_s: float) -> np.ndarray:  # the shape and the leader's course changing at constant rates
+        shape = FormationShape(scale=0.5 - 0.01 * t_s, column=0.3 + 0.02 * t_s)
+        return slot_offset_xy_m(shaped_slot_fwd_stbd_m(v, col, shape), 0.7 + 0.05 * t_s)
+
+    h = 1e-4
+    numeric = (offset(h) - offset(-h)) / (2 * h)
+    shape = FormationShape(scale=0.5, column=0.3, scale_rate_per_s=-0.01, column_rate_per_s=0.02)
+    np.testing.assert_allclose(shaped_slot_velocity_xy_mps(v, col, shape, 0.7, 0.05), numeric, rtol=1e-6)
+
+
+def test_the_column_is_line_ahead_in_sysid_order():
+    from autopilot.formation.slots import column_slots_fwd_stbd_m
+
+    assert column_slots_fwd_stbd_m([5, 3, 2, 4], spacing_m=100.0) == {
+        2: (-100.0, 0.0), 3: (-200.0, 0.0), 4: (-300.0, 0.0), 5: (-400.0, 0.0)}
+
+
+@pytest.mark.parametrize("kwargs", [dict(scale=0.0), dict(scale=1.2), dict(column=-0.1), dict(column=1.5),
+                                    dict(scale_rate_per_s=math.inf)])
+def test_a_shape_out_of_range_is_refused(kwargs):
+    from autopilot.formation.slots import FormationShape
+
+    with pytest.raises(ValueError):
+        FormationShape(**kwargs)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,3 +67,88 @@ def slot_velocity_xy_mps(
     fwd, stbd = slot_fwd_stbd_m
     s, c = math.sin(leader_course_rad), math.cos(leader_course_rad)
     return leader_turn_rate_radps * np.array([fwd * c - stbd * s, -fwd * s - stbd * c])
+
+
+# ------------------------------------------------------------------------------------------------
+# The formation's shape in confined water: scaled, or morphed into a column (line ahead)
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class FormationShape:
+    """The leader's command for the formation's geometry (issue 13), and its rate of change:
+
+    - ``scale`` in (0, 1]: every slot offset (V or column) is multiplied by it;
+    - ``column`` in [0, 1]: the blend from the V (0) to the column (1, line ahead astern of the
+      leader in sysid order, ``spacing_m`` apart before scaling);
+    - ``scale_rate_per_s`` and ``column_rate_per_s``: their time derivatives, 1/s, fed forward
+      as the slots' rate (:func:`shaped_slot_velocity_xy_mps`).
+
+    The open-water V is ``FormationShape()``: scale 1, column 0, not changing."""
+
+    scale: float = 1.0
+    column: float = 0.0
+    scale_rate_per_s: float = 0.0
+    column_rate_per_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.scale) and 0.0 < self.scale <= 1.0):
+            raise ValueError(f"scale must be in (0, 1], got {self.scale!r}")
+        if not (math.isfinite(self.column) and 0.0 <= self.column <= 1.0):
+            raise ValueError(f"column must be in [0, 1], got {self.column!r}")
+        if not (math.isfinite(self.scale_rate_per_s) and math.isfinite(self.column_rate_per_s)):
+            raise ValueError("the shape's rates must be finite")
+
+    @property
+    def name(self) -> str:
+        """``"V"``, ``"column"`` (column >= 1) or ``"V to column"`` (between)."""
+        if self.column >= 1.0:
+            return "column"
+        return "V" if self.column <= 0.0 else "V to column"
+
+
+#: The open-water V: the scenario's slots as they are.
+OPEN_WATER = FormationShape()
+
+
+def column_slots_fwd_stbd_m(follower_sysids: Iterable[int], *, spacing_m: float) -> dict[int, tuple[float, float]]:
+    """The column (line ahead): the followers astern of the leader in sysid order, ``spacing_m``
+    apart, in the leader's wake: sysid -> (forward_m, starboard_m) = (-k * spacing_m, 0), k = 1, 2..."""
+    return {sysid: (-(k + 1) * spacing_m, 0.0) for k, sysid in enumerate(sorted(follower_sysids))}
+
+
+def shaped_slot_fwd_stbd_m(v_slot_fwd_stbd_m: tuple[float, float], column_slot_fwd_stbd_m: tuple[float, float],
+                           shape: FormationShape) -> tuple[float, float]:
+    """A slot under ``shape``, in the leader's frame (m):
+    ``scale * ((1 - column) * v_slot + column * column_slot)``. The linear blend never makes two
+    slots meet on the way (a V slot and a column slot differ in the starboard offset)."""
+    s, c = shape.scale, shape.column
+    return (s * ((1.0 - c) * v_slot_fwd_stbd_m[0] + c * column_slot_fwd_stbd_m[0]),
+            s * ((1.0 - c) * v_slot_fwd_stbd_m[1] + c * column_slot_fwd_stbd_m[1]))
+
+
+def shaped_slots_fwd_stbd_m(formation: FormationConfig, follower_sysids: Iterable[int],
+                            shape: FormationShape) -> dict[int, tuple[float, float]]:
+    """Every follower's slot under ``shape`` (leader frame, m): the scenario's slots
+    (:func:`formation_slots_fwd_stbd_m`) blended toward the column of ``formation.spacing_m``
+    and scaled."""
+    ids = sorted(follower_sysids)
+    v = formation_slots_fwd_stbd_m(formation, ids)
+    col = column_slots_fwd_stbd_m(ids, spacing_m=formation.spacing_m)
+    return {s: shaped_slot_fwd_stbd_m(v[s], col[s], shape) for s in ids}
+
+
+def shaped_slot_velocity_xy_mps(v_slot_fwd_stbd_m: tuple[float, float], column_slot_fwd_stbd_m: tuple[float, float],
+                                shape: FormationShape, leader_course_rad: float,
+                                leader_turn_rate_radps: float) -> np.ndarray:
+    """The rate of change of the shaped slot's offset in the local frame (m/s): the swing with
+    the leader's turn (:func:`slot_velocity_xy_mps`) plus the shape's own change,
+    ``d/dt [s ((1-c) v + c col)] = s' ((1-c) v + c col) + s c' (col - v)``, rotated with the
+    leader's course."""
+    slot = shaped_slot_fwd_stbd_m(v_slot_fwd_stbd_m, column_slot_fwd_stbd_m, shape)
+    s, c = shape.scale, shape.column
+    ds, dc = shape.scale_rate_per_s, shape.column_rate_per_s
+    rate_fwd = ds * ((1.0 - c) * v_slot_fwd_stbd_m[0] + c * column_slot_fwd_stbd_m[0]) \
+        + s * dc * (column_slot_fwd_stbd_m[0] - v_slot_fwd_stbd_m[0])
+    rate_stbd = ds * ((1.0 - c) * v_slot_fwd_stbd_m[1] + c * column_slot_fwd_stbd_m[1]) \
+        + s * dc * (column_slot_fwd_stbd_m[1] - v_slot_fwd_stbd_m[1])
+    return (slot_velocity_xy_mps(slot, leader_course_rad, leader_turn_rate_radps)
+            + slot_offset_xy_m((rate_fwd, rate_stbd), leader_course_rad))
