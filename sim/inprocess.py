@@ -40,7 +40,8 @@ a vessel's ``Link.PEER`` transmit (``To.FLEET``, ``PeerId`` or a reply to a peer
 alike) is one :meth:`~sim.radio.Radio.transmit` of its frame (encoded and, with a key, signed
 once by that vessel's peer endpoint), stamped with the world time of the step it was sent in;
 a message for one vessel (its ``target_system``) reaches every vessel in range, and the cores
-keep what is theirs. What the radio delivers is handed to the receiver's core as ``Link.PEER``
+keep what is theirs. The simulator overhears the leader's formation shape among them
+(:func:`sim.formation_shape.overhear_shape`), as the lockstep does. What the radio delivers is handed to the receiver's core as ``Link.PEER``
 from the simulator's address. The ideal link delivers at the next step whatever was sent in
 this one (so a peer's state of t_k reaches the others with the frames of t_{k+1}, and each
 message of the route's mission protocol takes a step).
@@ -113,6 +114,7 @@ from autopilot.vessel.persist import MemoryStore
 from autopilot.vessel.link_signing import LINK_IDS
 from autopilot.vessel.params import params_for_vessel
 from sim.lockstep import SIM_COMPID, SIM_SYSID
+from sim.formation_shape import overhear_shape
 from sim.radio import Radio
 from sim.world import EventLog, TrajectoryWriter, World
 
@@ -239,6 +241,8 @@ class FleetRun:
     #: per vessel, controls stamped with another step's time (a failsafe's neutral ones): dropped
     wrong_time_controls: dict[int, int] = field(default_factory=dict)
     metrics: dict[str, Any] | None = None
+    #: least land clearance from a hull's edge, m (0: aground; inf: no land)
+    min_land_clearance_m: float = math.inf
 
     @property
     def realtime_factor(self) -> float:
@@ -513,7 +517,7 @@ class InProcessFleet:
             min_vessel_separation_m=world.min_vessel_separation_m,
             min_obstacle_clearance_m=world.min_obstacle_clearance_m, completed=completed, reason=reason,
             end_s=world.time_s, wall_time_s=wall_time_s, routes=self.routes, log_lines=self.log_lines,
-            wrong_time_controls=dict(self.wrong_time_controls))
+            wrong_time_controls=dict(self.wrong_time_controls), min_land_clearance_m=world.min_land_clearance_m)
         if out_dir is not None:
             self._write_outputs(out_dir, result, plots=plots)
         return result
@@ -529,10 +533,12 @@ class InProcessFleet:
             "sim_time_s": round(world.time_s, 6), "wall_time_s": round(result.wall_time_s, 3),
             "realtime_factor": round(result.realtime_factor, 3), "stopped_by": result.reason,
             "vessels": list(self.sysids),
-            "counters": {"wrong_time_controls": {str(k): v for k, v in self.wrong_time_controls.items()}},
+            "counters": {"wrong_time_controls": {str(k): v for k, v in self.wrong_time_controls.items()},
+                         "shape_refused": world.shape_refused},
             "collisions": [{"sysid": c.sysid, "with": c.with_, "t_s": round(c.t_s, 6)} for c in world.collisions],
             "min_obstacle_clearance_m": finite(world.min_obstacle_clearance_m),
             "min_vessel_separation_m": finite(world.min_vessel_separation_m),
+            "min_land_clearance_m": finite(world.min_land_clearance_m),
             "record_interval_s": self._record_every_steps * world.step_s,
             "radio": self.radio.stats(),
         }
@@ -616,10 +622,11 @@ class InProcessFleet:
     def _tracks(self) -> dict[int, Track]:
         tracks = {}
         for s, rows in self._rows.items():
-            a = np.array([[r[0], r[2], r[3], r[4], r[5], math.nan if r[6] is None else r[6]] for r in rows],
-                         dtype=float).reshape(-1, 6)
+            a = np.array([[r[0], r[2], r[3], r[4], r[5], math.nan if r[6] is None else r[6], r[8], r[9]]
+                          for r in rows], dtype=float).reshape(-1, 8)
             tracks[s] = Track(sysid=s, t_s=a[:, 0], xy_m=a[:, 1:3], course_deg=a[:, 3], speed_mps=a[:, 4],
-                              slot_error_m=a[:, 5], modes=tuple(r[7] for r in rows))
+                              slot_error_m=a[:, 5], modes=tuple(r[7] for r in rows), formation_scale=a[:, 6],
+                              formation_column=a[:, 7])
         return tracks
 
     # -- the vessels' outputs -------------------------------------------------------------------
@@ -640,6 +647,7 @@ class InProcessFleet:
             else:  # on the air: one transmission, whoever it is for (its target_system says)
                 self._check_peer_target(sysid, tx.to)
                 self.radio.transmit(sysid, data, t_s=self.world.time_s)
+                overhear_shape(self.world, sysid, tx.message)  # the leader's formation shape: the ground truth's slots
         for job in out.plan_jobs:
             self._plan(sysid, job)
 

@@ -19,7 +19,9 @@ station releases it (:mod:`sim.lockstep_hold`), so the mission starts at t = 0 i
 The radio (:class:`sim.radio.Radio`, the ``[radio]`` table; without it the ideal link): what a
 vessel sends here that is not in :data:`autopilot.mavlink.hil.SIMULATOR_MESSAGES` goes on the air
 as its frame's bytes (its signature and all), stamped with the world's time (the step whose
-replies are awaited); a step's deliveries go at the head of the vessel's frame datagram.
+replies are awaited); a step's deliveries go at the head of the vessel's frame datagram. The
+ground truth overhears the leader's formation shape among them
+(:func:`sim.formation_shape.overhear_shape`: its slot errors are to the slots of that shape).
 
 Each step k, at t_k = k * step_s:
 
@@ -81,6 +83,7 @@ from sim.lockstep_frames import send_frames
 from sim.lockstep_hold import mission_over, release_answer
 from sim.lockstep_links import VesselLink, may_move_link
 from sim.lockstep_timing import StepTiming
+from sim.formation_shape import overhear_shape
 from sim.radio import Radio
 from sim.world import EventLog, TrajectoryWriter, World
 
@@ -235,10 +238,12 @@ class LockstepSimulator:
                 "foreign_address_messages": {str(s): link.foreign_address_messages for s, link in self.links.items()},
                 "hold_notices": {str(s): link.holds.notices for s, link in self.links.items()},
                 "held_steps": {str(s): link.holds.held_steps for s, link in self.links.items()},
+                "shape_refused": self.world.shape_refused,
             },
             "collisions": [{"sysid": c.sysid, "with": c.with_, "t_s": round(c.t_s, 6)} for c in self.world.collisions],
             "min_obstacle_clearance_m": finite(self.world.min_obstacle_clearance_m),
             "min_vessel_separation_m": finite(self.world.min_vessel_separation_m),
+            "min_land_clearance_m": finite(self.world.min_land_clearance_m),
             "record_interval_s": self._record_every_steps * self.world.step_s,
             "timing": self.timing.as_dict(),
             "link": self._endpoint.stats.as_dict() if self._endpoint else None,
@@ -434,6 +439,7 @@ class LockstepSimulator:
                 self._rejoin(link, t_s)
         if mtype not in SIMULATOR_MESSAGES:  # for the other vessels: on the air, at the world's time
             self.radio.transmit(link.sysid, msg.get_msgbuf(), t_s=self.world.time_s)
+            overhear_shape(self.world, link.sysid, msg)  # the leader's formation shape: the ground truth's slots
         elif mtype == "HEARTBEAT":
             if msg.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
                 link.mode = mode_name(msg.custom_mode)

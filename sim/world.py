@@ -10,15 +10,19 @@ Collisions (each episode reported once, when it begins; it ends when the contact
   contract's "vessel within an obstacle's collision radius"; the radius is the scenario's
   keep-out circle, so no hull radius is added; the range sensor measures to the same circle,
   so a sensor range of 0 is a collision);
-- ``"land"``: the vessel's centre is on a land cell, or off the chart (the chart's edge is a
-  coast: the world ends there, and the range sensor sees it as land);
+- ``"land"``: the vessel's hull circle (``hull_radius_m`` about its centre) overlaps land, i.e.
+  its centre is on a land cell, or off the chart (the chart's edge is a coast: the world ends
+  there, and the range sensor sees it as land), or nearer than ``hull_radius_m`` to a land
+  cell's square (:meth:`Chart.clearance_m`): a hull aground is a collision;
 - ``"vessel N"``: two hull circles overlap (centres closer than the sum of the hull radii);
   one event per pair, with ``sysid`` the lower of the two.
 
 Clearances kept over the run (for ``sim-summary.json``): the least distance from any vessel's
 centre to any obstacle's edge or to land (a land cell's square; not the chart's edge; negative
 when a centre went inside an obstacle's circle, 0 on land), and the least centre-to-centre
-distance between two vessels.
+distance between two vessels; and the least land clearance from a hull's edge
+(``min_land_clearance_m``: centre clearance minus ``hull_radius_m``, clamped at 0 when aground;
+``inf`` on a chart without land).
 """
 
 from __future__ import annotations
@@ -33,13 +37,14 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from autopilot.formation.slots import formation_slots_fwd_stbd_m, slot_offset_xy_m
+from autopilot.formation.slots import OPEN_WATER, FormationShape, shaped_slots_fwd_stbd_m, slot_offset_xy_m
 from autopilot.state import NavState
 from autopilot.scenario import Scenario
 from sim.sensors import ChartFix, LandScanner, RangeSensorParams, add_range_noise_m, circle_ranges_m
 from sim.vessel_model import VesselParams, VesselState, step_vessel, velocity_over_ground_xy_mps
 
-TRAJECTORY_COLUMNS = ("t_s", "sysid", "x_m", "y_m", "course_deg", "speed_mps", "slot_error_m", "mode")
+TRAJECTORY_COLUMNS = ("t_s", "sysid", "x_m", "y_m", "course_deg", "speed_mps", "slot_error_m", "mode",
+                      "formation_scale", "formation_column")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -108,13 +113,16 @@ class World:
 
         leader = scenario.leader.sysid
         self._leader_i = self.index[leader]
-        follower_sysids = [v.sysid for v in scenario.followers]
-        self.slots_fwd_stbd_m = formation_slots_fwd_stbd_m(scenario.formation, follower_sysids)
+        self._follower_sysids = tuple(v.sysid for v in scenario.followers)
+        self.set_shape(OPEN_WATER)
+        #: shape values overheard out of range (sim.formation_shape), refused
+        self.shape_refused = 0
 
         self._contacts: set[tuple[int, str]] = set()
         self.collisions: list[Collision] = []
         self.min_obstacle_clearance_m = math.inf
         self.min_vessel_separation_m = math.inf
+        self.min_land_clearance_m = math.inf
         self._initial_collisions = self._check()
 
     # -- time ---------------------------------------------------------------------------------
@@ -194,22 +202,41 @@ class World:
         return add_range_noise_m(ranges, noise_std_m=self.sensor.noise_std_m, range_m=r, rng=self._rng)
 
     # -- ground truth -------------------------------------------------------------------------
+    def set_shape(self, shape: FormationShape) -> None:
+        """The formation's shape the leader commands now (what the simulator overheard it send:
+        :mod:`sim.formation_shape`); the slots of :meth:`slot_errors_m` and the trajectory's
+        ``formation_scale`` and ``formation_column`` follow it from this instant."""
+        self.shape = shape
+        #: each follower's slot under ``shape`` (leader frame: forward, starboard), m
+        self.slots_fwd_stbd_m = shaped_slots_fwd_stbd_m(self.scenario.formation, self._follower_sysids, shape)
+
     def slot_errors_m(self, navs: Mapping[int, NavState]) -> dict[int, float]:
         """Each follower's distance from its slot, m, from ground truth: the leader's position
-        plus the slot rotated by the leader's course over ground (its heading when nearly
-        stopped: :attr:`NavState.course_rad`)."""
+        plus the slot of the current shape (:meth:`set_shape`) rotated by the leader's course
+        over ground (its heading when nearly stopped: :attr:`NavState.course_rad`), moved to
+        safe water (:meth:`_safe_slot_xy_m`)."""
         leader = navs[self.sysids[self._leader_i]]
         lx, ly = leader.xy_m
         errors = {}
         for sysid, slot in self.slots_fwd_stbd_m.items():
             off = slot_offset_xy_m(slot, leader.course_rad)
+            sx, sy = self._safe_slot_xy_m((lx + off[0], ly + off[1]))
             x, y = navs[sysid].xy_m
-            errors[sysid] = math.hypot(x - (lx + off[0]), y - (ly + off[1]))
+            errors[sysid] = math.hypot(x - sx, y - sy)
         return errors
+
+    def _safe_slot_xy_m(self, slot_xy_m: tuple[float, float]) -> tuple[float, float]:
+        """A slot where the followers are sent: moved to the nearest point at least the
+        scenario's FORM_LAND_SAFE from land, as the followers move their own goals."""
+        # MERGE (WATER): project here with autopilot.formation.safe_water.safe_slot_xy_m (a
+        # SafeWater of the scenario's chart and FORM_LAND_SAFE, its [params] value or the
+        # default, built once in __init__; no discs): until then the shaped slot as it is.
+        return slot_xy_m
 
     def trajectory_rows(self, modes: Mapping[int, str], navs: Mapping[int, NavState] | None = None) -> list[tuple]:
         """One row per vessel now, in :data:`TRAJECTORY_COLUMNS` order (slot error ``None``
-        for the leader); ``navs`` are this instant's :meth:`nav_states` if already at hand."""
+        for the leader; the shape's scale and column on every row, the leader's too); ``navs``
+        are this instant's :meth:`nav_states` if already at hand."""
         navs = navs if navs is not None else self.nav_states()
         errors = self.slot_errors_m(navs)
         rows = []
@@ -217,7 +244,7 @@ class World:
             nav = navs[s]
             course_deg = math.degrees(nav.course_rad) % 360.0
             rows.append((self.time_s, s, nav.xy_m[0], nav.xy_m[1], course_deg, nav.speed_mps,
-                         errors.get(s), modes.get(s, "UNKNOWN")))
+                         errors.get(s), modes.get(s, "UNKNOWN"), self.shape.scale, self.shape.column))
         return rows
 
     def _check(self) -> list[Collision]:
@@ -235,7 +262,10 @@ class World:
                                 xy[:, None, 1] - self.obstacle_xy_m[None, :, 1]) - self.obstacle_radius_m[None, :]
         for i, j in zip(*np.nonzero(obstacle_gap < 0.0)):
             now.add((self.sysids[i], self.obstacle_names[j]))
-        for i in np.nonzero(fix.blocked)[0]:
+        if obstacle_gap.size:
+            self.min_obstacle_clearance_m = min(self.min_obstacle_clearance_m, float(obstacle_gap.min()))
+        land_m = self._land_clearance_m(fix)
+        for i in np.nonzero(fix.blocked | (land_m < self.params.hull_radius_m))[0]:
             now.add((self.sysids[i], "land"))
         separation = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
         separation[self._self_mask] = np.inf
@@ -248,25 +278,31 @@ class World:
 
         if len(xy) > 1:
             self.min_vessel_separation_m = min(self.min_vessel_separation_m, float(separation.min()))
-        if obstacle_gap.size:
-            self.min_obstacle_clearance_m = min(self.min_obstacle_clearance_m, float(obstacle_gap.min()))
-        self._update_land_clearance(fix)
+        if len(land_m):
+            self.min_obstacle_clearance_m = min(self.min_obstacle_clearance_m, float(land_m.min()))
+            hull_gap_m = float(np.maximum(land_m - self.params.hull_radius_m, 0.0).min())
+            if math.isfinite(hull_gap_m):
+                self.min_land_clearance_m = min(self.min_land_clearance_m, hull_gap_m)
         return began
 
-    def _update_land_clearance(self, fix: ChartFix) -> None:
-        """Least distance to land (0 on land or off the chart); the exact (KD-tree) distance
-        only for vessels whose distance-field lower bound could beat the running minimum. The
-        chart's edge is not land for this measure: in open water it is only where the chart
-        ends, and the contract's clearance is to obstacles and land."""
+    def _land_clearance_m(self, fix: ChartFix) -> np.ndarray:
+        """Each centre's distance to land, m (0 on land or off the chart: blocked), exact (the
+        KD-tree's :meth:`Chart.clearance_m`) only where it matters: where the distance field's
+        lower bound (``land_distance_m - sqrt(2) * cell_m``, the centre anywhere in its cell and
+        the land anywhere in its square) is below the hull radius (a possible grounding) or could
+        beat a running minimum; elsewhere that lower bound, which does neither. The chart's edge
+        is not land for this measure: in open water it is only where the chart ends, and the
+        contract's clearance is to obstacles and land (leaving the chart is a collision all the
+        same: ``fix.blocked``)."""
         chart = self.land.chart
-        best = self.min_obstacle_clearance_m
-        if fix.blocked.any():
-            best = min(best, 0.0)
-        else:
-            close = fix.land_distance_m - math.sqrt(2.0) * chart.cell_m < best
-            if close.any():
-                best = min(best, float(chart.clearance_m(fix.xy_m[close]).min()))
-        self.min_obstacle_clearance_m = best
+        out = fix.land_distance_m - math.sqrt(2.0) * chart.cell_m
+        out = np.where(fix.blocked, 0.0, out)
+        worth_m = max(self.params.hull_radius_m, self.min_obstacle_clearance_m,
+                      self.min_land_clearance_m + self.params.hull_radius_m)
+        close = ~fix.blocked & (out < worth_m)
+        if close.any():
+            out[close] = chart.clearance_m(fix.xy_m[close])
+        return out
 
 
 def _fmt(value: float | None, digits: int) -> str:
@@ -288,9 +324,9 @@ class TrajectoryWriter:
     def write(self, rows: Iterable[tuple]) -> None:
         if self._file is None:
             return
-        for t_s, sysid, x, y, course_deg, speed, slot_error, mode in rows:
+        for t_s, sysid, x, y, course_deg, speed, slot_error, mode, scale, column in rows:
             self._csv.writerow((f"{t_s:.3f}", sysid, _fmt(x, 3), _fmt(y, 3), _fmt(course_deg, 2),
-                                _fmt(speed, 3), _fmt(slot_error, 3), mode))
+                                _fmt(speed, 3), _fmt(slot_error, 3), mode, _fmt(scale, 4), _fmt(column, 4)))
         self._file.flush()
 
     def close(self) -> None:

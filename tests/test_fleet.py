@@ -73,6 +73,8 @@ CONTRACT_METRICS = {
     "min_obstacle_clearance_m", "min_vessel_separation_m", "formation_converged_s", "formation_error_final_m",
     "avoidance", "virtual_obstacles", "leader_path", "restarts",
     "avoidance_fleet_mate", "formation_rms_error_m", "radio",  # issue 12
+    "min_land_clearance_m", "formation_in_tolerance_fraction", "formation_in_tolerance_by_sysid",
+    "formation_changes",  # issue 13
 }
 
 
@@ -263,7 +265,7 @@ def test_run_flies_the_mission_and_leaves_the_outputs(write_scenario, tmp_path, 
     assert metrics["leader_path"]["length_m"] == pytest.approx(700.0)
 
     header = (out / "trajectory.csv").read_text().splitlines()[0]
-    assert header == "t_s,sysid,x_m,y_m,course_deg,speed_mps,slot_error_m,mode"
+    assert header == "t_s,sysid,x_m,y_m,course_deg,speed_mps,slot_error_m,mode,formation_scale,formation_column"
     for sysid in (1, 2):
         types = {t for t, src in tlog_types(out / f"vessel-{sysid}.tlog") if src == sysid}
         assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_ACK"} <= types

@@ -190,7 +190,9 @@ def test_lockstep_with_a_late_joiner_that_dies_and_rejoins(fleet_ports, tmp_path
 
     with (out / "trajectory.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == ["t_s", "sysid", "x_m", "y_m", "course_deg", "speed_mps", "slot_error_m", "mode"]
+    assert list(rows[0]) == ["t_s", "sysid", "x_m", "y_m", "course_deg", "speed_mps", "slot_error_m", "mode",
+                             "formation_scale", "formation_column"]
+    assert {(r["formation_scale"], r["formation_column"]) for r in rows} == {("1.0000", "0.0000")}  # the V throughout
     assert {r["sysid"] for r in rows} == {"1", "2", "3"}
     modes = {(r["sysid"], r["mode"]) for r in rows}
     assert ("1", "AUTO") in modes and ("2", "FOLLOW") in modes

@@ -156,6 +156,9 @@ def test_metrics_from_the_simulators_files(write_scenario, tmp_path):
         "formation_converged_s": 30.0, "formation_error_final_m": {"2": 8.0},
         "avoidance": [{"sysid": 2, "start_s": 50.0, "end_s": 70.0, "cause": "obstacle"}],  # its edge 154 m, the leader 166 m
         "avoidance_fleet_mate": 0, "formation_rms_error_m": 8.0,
+        "min_land_clearance_m": None,  # no land
+        "formation_in_tolerance_fraction": 1.0, "formation_in_tolerance_by_sysid": {"2": 1.0},  # from 30 s, the episode aside
+        "formation_changes": [],
         "virtual_obstacles": [{"sysid": 2, "t_s": 60.0, "xy_m": [480.0, 160.0]}],
         "leader_path": {"planner": "direct", "length_m": 1000.0, "min_clearance_m": None,
                         "plan_time_s": m["leader_path"]["plan_time_s"]},

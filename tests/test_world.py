@@ -82,9 +82,10 @@ def test_land_and_leaving_the_chart_are_land_collisions(write_scenario):
     world = World(sc)
     events = _run_until(world, 250.0)
     assert [(e.sysid, e.with_) for e in events] == [(1, "land"), (1, "land")]
-    _check_time(events[0].t_s, 500.0 / U_MPS)  # the coast
-    _check_time(events[1].t_s, 1500.0 / U_MPS)  # the chart's north edge
+    _check_time(events[0].t_s, (500.0 - world.params.hull_radius_m) / U_MPS)  # the hull touches the coast
+    _check_time(events[1].t_s, 1500.0 / U_MPS)  # the centre leaves the chart at its north edge
     assert world.min_obstacle_clearance_m == 0.0
+    assert world.min_land_clearance_m == 0.0  # aground
 
 
 def test_two_hulls_closer_than_their_radii_collide_once(write_scenario):

@@ -47,6 +47,8 @@ class EventKind(enum.StrEnum):
     LEADER_LOST = "leader_lost"
     #: ... and it is heard again
     LEADER_REGAINED = "leader_regained"
+    #: the leader's commanded formation shape crossed a new 0.1 step of scale, reached the column, or is the V again
+    FORMATION_SHAPE = "formation_shape"
 
 
 class LostLeaderAction(enum.IntEnum):

@@ -37,12 +37,30 @@ with e the slot error of trajectory.csv (the simulator's ground truth): how tigh
 formation holds its slots. None if it never converged (or there is no follower, or no sample
 to average). The returns to the slots after an avoidance episode are not formation keeping:
 they are before t0 when they leave the tolerance.
+
+**Least land clearance** (:func:`min_land_clearance_m`, metrics.json's ``min_land_clearance_m``
+when sim-summary.json lacks it): from a sampled hull's edge to land, ``Chart.clearance_m(p) -
+HULL_RADIUS_M``, clamped at 0 (aground); inf on a chart without land (null in metrics.json).
+
+**formation_in_tolerance_fraction** (:func:`formation_in_tolerance`, issue 13): from the first
+convergence t1, the first sample time at which every follower is within ``formation.tolerance_m``
+of its slot of the moment (trajectory.csv's slot error: to the scaled or column slot) or excused
+by its own avoidance episode, each follower's
+
+    fraction_i = #(samples t >= t1 outside its episodes, within tolerance) / #(samples t >= t1 outside its episodes)
+
+and the metric is the least over the followers (``formation_in_tolerance_by_sysid`` has each);
+None if never converged, or no follower. Unlike ``formation_converged_s`` (which asks the
+formation to stay until the end), this measures how much of the mission after it first formed
+the formation was kept, re-forming included. A follower all of whose samples after t1 are
+inside episodes has no fraction (None) and is left out of the least.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -106,6 +124,17 @@ def min_obstacle_clearance_m(scenario: Scenario, tracks: Mapping[int, Track]) ->
     return best
 
 
+def min_land_clearance_m(scenario: Scenario, tracks: Mapping[int, Track]) -> float:
+    """Least distance from a sampled hull's edge to land, m, clamped at 0 (inf: no land on the chart)."""
+    best = math.inf
+    if not scenario.chart.land.any():
+        return best
+    for track in tracks.values():
+        if len(track.t_s):
+            best = min(best, float(np.asarray(scenario.chart.clearance_m(track.xy_m)).min()) - HULL_RADIUS_M)
+    return max(best, 0.0)
+
+
 def episode_cause(*, scenario: Scenario, tracks: Mapping[int, Track], sysid: int, start_s: float,
                   clearance_m: float | None = None) -> str:
     """What the follower ``sysid`` avoided when its episode began at ``start_s``, having reported
@@ -152,3 +181,43 @@ def formation_rms_error_m(tracks: Mapping[int, Track], *, followers: Sequence[in
         squares.append(track.slot_error_m[keep] ** 2)
     samples = np.concatenate(squares)
     return float(math.sqrt(samples.mean())) if len(samples) else None
+
+
+@dataclass(frozen=True, kw_only=True)
+class InTolerance:
+    """:func:`formation_in_tolerance`'s answer: the least fraction over the followers (None if
+    never converged), each follower's (None: no sample to count), and the first convergence t1 (s)."""
+
+    fraction: float | None = None
+    by_sysid: Mapping[int, float | None] = field(default_factory=dict)
+    since_s: float | None = None
+
+
+def formation_in_tolerance(tracks: Mapping[int, Track], *, followers: Sequence[int], tolerance_m: float,
+                           episodes: Sequence[Episode]) -> InTolerance:
+    """The fraction of the time after the first convergence that each follower kept its slot
+    within ``tolerance_m``, outside its own episodes (see the module's docstring). A sample with
+    no slot error (NaN) is out of tolerance; t1 is looked for at the sample times all followers share."""
+    if not followers or any(s not in tracks or not len(tracks[s].t_s) for s in followers):
+        return InTolerance()
+    within, counted = {}, {}
+    for sysid in followers:
+        track = tracks[sysid]
+        within[sysid] = track.slot_error_m <= tolerance_m  # NaN compares False: out
+        counted[sysid] = ~_excused(track.t_s, sysid, episodes)
+    common = tracks[followers[0]].t_s
+    for sysid in followers[1:]:
+        common = np.intersect1d(common, tracks[sysid].t_s)
+    ok = np.ones(len(common), dtype=bool)
+    for sysid in followers:
+        at = np.searchsorted(tracks[sysid].t_s, common)
+        ok &= within[sysid][at] | ~counted[sysid][at]
+    if not ok.any():
+        return InTolerance()
+    since_s = float(common[np.argmax(ok)])
+    by_sysid: dict[int, float | None] = {}
+    for sysid in followers:
+        keep = (tracks[sysid].t_s >= since_s) & counted[sysid]
+        by_sysid[sysid] = float(within[sysid][keep].mean()) if keep.any() else None
+    fractions = [f for f in by_sysid.values() if f is not None]
+    return InTolerance(fraction=min(fractions) if fractions else None, by_sysid=by_sysid, since_s=since_s)

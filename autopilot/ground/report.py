@@ -13,6 +13,7 @@ pictures, from what the simulator wrote (``trajectory.csv``, ``sim-events.jsonl`
                                         threatens its route, and re-plans round it
     Leader lost: <action> [anything]    the lost-leader failsafe ("continuing on its route", "holding", "RTL")
     Leader regained [anything]          ... and the leader is heard again
+    FORM scale=<s> | column | V         the leader commands a scaled V, the column, the whole V
 
 Each may carry ``t=<seconds>`` (the vessel's simulation time of the event) among its words;
 without it the event's time is the vessel's latest ``time_boot_ms`` when the STATUSTEXT arrived.
@@ -20,15 +21,17 @@ The vessels write exactly these (:mod:`autopilot.formation.events`:
 ``AVOID enter t=<s> obstacle <m> m``, ``AVOID leave t=<s> after <s> s``,
 ``VOBST x=<m> y=<m> t=<s> <side>``, ``REPLAN x=<m> y=<m> r=<m> t=<s>``). Older texts
 ("avoidance entered: ...", "avoidance left ...", "virtual obstacle <side> (<x>,<y>)") are still
-read, for logs of earlier runs. Re-plans are not in ``metrics.json``; :func:`replans` lists them.
-Episode causes, ``avoidance_fleet_mate``, ``formation_rms_error_m``: :mod:`autopilot.ground.formation_metrics`.
+read, for logs of earlier runs. Re-plans are not in ``metrics.json``; :func:`replans` lists them;
+the leader's FORM events are its ``formation_changes`` (:func:`formation_changes`).
+Episode causes, ``avoidance_fleet_mate``, ``formation_rms_error_m``, ``min_land_clearance_m``,
+``formation_in_tolerance_fraction``: :mod:`autopilot.ground.formation_metrics`.
 
 **formation_converged_s**: the first time after which every follower stays within
 ``formation.tolerance_m`` of its slot until the end, not counting the samples inside that
 follower's own avoidance episodes; ``null`` if the last sample of some follower is out of
 tolerance outside an episode. With no follower, the first sample's time.
 
-Pictures use matplotlib with the Agg backend, imported only inside the drawing functions.
+The pictures: :mod:`autopilot.ground.pictures`.
 """
 
 from __future__ import annotations
@@ -45,8 +48,10 @@ from typing import Any
 import numpy as np
 
 from autopilot.formation.events import EventKind
-from autopilot.ground.formation_metrics import (episode_cause, formation_rms_error_m, min_obstacle_clearance_m,
+from autopilot.ground.formation_metrics import (episode_cause, formation_in_tolerance, formation_rms_error_m,
+                                                min_land_clearance_m, min_obstacle_clearance_m,
                                                 min_vessel_separation_m)
+from autopilot.ground.pictures import draw_formation_error, draw_trajectory
 from autopilot.ground.radio_metrics import radio_metrics
 from autopilot.scenario import Scenario
 
@@ -67,6 +72,7 @@ _CLEARANCE = re.compile(rf"\sobstacle ({_NUMBER}) m(?:\s|$)")
 _VOBST = re.compile(rf"^VOBST x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
 _REPLAN = re.compile(rf"^REPLAN x=({_NUMBER}) y=({_NUMBER})(?:\s|$)")
 _LEADER = re.compile(r"^Leader (?:lost: (continuing on its route|holding|RTL)|(regained))\b")
+_FORM = re.compile(rf"^FORM (?:scale=({_NUMBER})|(column)|(V))(?:\s|$)")
 _HUMAN_ENTER = re.compile(r"^avoidance entered\b")
 _HUMAN_LEAVE = re.compile(r"^avoidance left\b")
 _HUMAN_VOBST = re.compile(rf"^virtual obstacle\b.*\(\s*({_NUMBER})\s*,\s*({_NUMBER})\s*\)")
@@ -85,6 +91,9 @@ class FormationEvent:
     action: str | None = None
     #: AVOIDANCE_ENTERED: the nearest obstacle's clearance the follower reported, m
     clearance_m: float | None = None
+    #: FORMATION_SHAPE: "V", "scaled" or "column", and the scale (1 for the V; None in column)
+    shape: str | None = None
+    scale: float | None = None
 
 
 def parse_event_text(text: str) -> FormationEvent | None:
@@ -106,6 +115,11 @@ def parse_event_text(text: str) -> FormationEvent | None:
         if m.group(2):
             return FormationEvent(kind=EventKind.LEADER_REGAINED, t_s=t_s)
         return FormationEvent(kind=EventKind.LEADER_LOST, action=m.group(1), t_s=t_s)
+    if m := _FORM.match(text):
+        if m.group(1) is not None:
+            return FormationEvent(kind=EventKind.FORMATION_SHAPE, shape="scaled", scale=float(m.group(1)), t_s=t_s)
+        return FormationEvent(kind=EventKind.FORMATION_SHAPE, shape="column" if m.group(2) else "V",
+                              scale=None if m.group(2) else 1.0, t_s=t_s)
     if _HUMAN_ENTER.match(text):
         return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, t_s=t_s)
     if _HUMAN_LEAVE.match(text):
@@ -172,6 +186,17 @@ def replans(events: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return _placed(events, EventKind.REPLAN)
 
 
+def formation_changes(events: Iterable[Mapping[str, Any]], *, leader: int) -> list[dict[str, Any]]:
+    """``[{t_s, shape, scale}]`` of the leader's FORM events, in order (metrics.json's
+    ``formation_changes``; ``shape`` "V", "scaled" or "column", ``scale`` None in column)."""
+    out = []
+    for e in events:
+        parsed = parse_event_text(str(e.get("text", "")))
+        if parsed is not None and parsed.kind == EventKind.FORMATION_SHAPE and int(e["sysid"]) == leader:
+            out.append({"t_s": _event_time(e, parsed), "shape": parsed.shape, "scale": parsed.scale})
+    return out
+
+
 def _placed(events: Iterable[Mapping[str, Any]], kind: str) -> list[dict[str, Any]]:
     out = []
     for e in events:
@@ -194,7 +219,8 @@ def _event_time(e: Mapping[str, Any], parsed: FormationEvent) -> float | None:
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Track:
     """One vessel's rows of trajectory.csv, as arrays (time-ordered); ``slot_error_m`` is NaN
-    where the file has none (the leader)."""
+    where the file has none (the leader); ``formation_scale`` and ``formation_column`` the shape
+    the simulator held at each row (NaN in a file written before them; None: not recorded)."""
 
     sysid: int
     t_s: np.ndarray
@@ -203,26 +229,31 @@ class Track:
     speed_mps: np.ndarray
     slot_error_m: np.ndarray
     modes: tuple[str, ...]
+    formation_scale: np.ndarray | None = None
+    formation_column: np.ndarray | None = None
 
 
 def read_trajectory(path: Path) -> dict[int, Track]:
-    """trajectory.csv (``t_s,sysid,x_m,y_m,course_deg,speed_mps,slot_error_m,mode``) by sysid."""
+    """trajectory.csv (``t_s,sysid,x_m,y_m,course_deg,speed_mps,slot_error_m,mode,formation_scale,
+    formation_column``; the last two may be absent, in a file of an earlier run) by sysid."""
     columns: dict[int, list[list[Any]]] = {}
     with open(path, encoding="utf-8", newline="") as f:
         for row in csv.DictReader(f):
             try:
                 sysid = int(row["sysid"])
                 values = [float(row["t_s"]), float(row["x_m"]), float(row["y_m"]), _float(row["course_deg"]),
-                          _float(row["speed_mps"]), _float(row["slot_error_m"]), row.get("mode") or ""]
+                          _float(row["speed_mps"]), _float(row["slot_error_m"]), _float(row.get("formation_scale")),
+                          _float(row.get("formation_column")), row.get("mode") or ""]
             except (KeyError, TypeError, ValueError):
                 continue  # a line cut short when the simulator was stopped
             columns.setdefault(sysid, []).append(values)
     tracks = {}
     for sysid, rows in sorted(columns.items()):
         rows.sort(key=lambda r: r[0])
-        a = np.array([r[:6] for r in rows], dtype=float).reshape(-1, 6)
+        a = np.array([r[:8] for r in rows], dtype=float).reshape(-1, 8)
         tracks[sysid] = Track(sysid=sysid, t_s=a[:, 0], xy_m=a[:, 1:3], course_deg=a[:, 3], speed_mps=a[:, 4],
-                              slot_error_m=a[:, 5], modes=tuple(r[6] for r in rows))
+                              slot_error_m=a[:, 5], modes=tuple(r[8] for r in rows), formation_scale=a[:, 6],
+                              formation_column=a[:, 7])
     return tracks
 
 
@@ -321,6 +352,8 @@ def build_metrics(
         final_errors[str(s)] = float(errors[-1]) if len(errors) else None
     converged_s = formation_converged_s(tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m,
                                         episodes=episodes)
+    in_tolerance = formation_in_tolerance(tracks, followers=followers, tolerance_m=scenario.formation.tolerance_m,
+                                          episodes=episodes)
     causes = [episode_cause(scenario=scenario, tracks=tracks, sysid=ep.sysid, start_s=ep.start_s,
                             clearance_m=ep.clearance_m) for ep in episodes]
     collisions = [{"sysid": int(e["sysid"]), "with": str(e["with"]), "t_s": float(e["t_s"])}
@@ -335,12 +368,16 @@ def build_metrics(
         "min_obstacle_clearance_m": _finite(summary.get("min_obstacle_clearance_m",
                                                         min_obstacle_clearance_m(scenario, tracks))),
         "min_vessel_separation_m": _finite(summary.get("min_vessel_separation_m", min_vessel_separation_m(tracks))),
+        "min_land_clearance_m": _finite(summary.get("min_land_clearance_m", min_land_clearance_m(scenario, tracks))),
         "formation_converged_s": converged_s,
         "formation_error_final_m": final_errors,
         "avoidance": [{**ep.as_dict(), "cause": c} for ep, c in zip(episodes, causes)],
         "avoidance_fleet_mate": causes.count("fleet_mate"),
         "formation_rms_error_m": formation_rms_error_m(tracks, followers=followers, converged_s=converged_s,
                                                        episodes=episodes),
+        "formation_in_tolerance_fraction": in_tolerance.fraction,
+        "formation_in_tolerance_by_sysid": {str(s): f for s, f in in_tolerance.by_sysid.items()},
+        "formation_changes": formation_changes(gcs_events, leader=scenario.leader.sysid),
         "virtual_obstacles": virtual_obstacles(gcs_events),
         "leader_path": dict(leader_path) if leader_path is not None else leader_path_metrics(scenario),
         "radio": radio_metrics(summary.get("radio"), scenario=scenario),
@@ -370,116 +407,6 @@ def _finite(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
-# ------------------------------------------------------------------------------------------------
-# Pictures
-# ------------------------------------------------------------------------------------------------
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def draw_trajectory(
-    path: Path, *, scenario: Scenario, tracks: Mapping[int, Track], virtual_obstacles_xy_m: Sequence[Sequence[float]] = (),
-) -> None:
-    """The trajectories over the chart (land dark), the obstacles as crosses with their collision
-    radii, the leader's goals, virtual obstacles as red crosses (the paper's figures 17, 21, 27)."""
-    plt = _pyplot()
-    from matplotlib.patches import Circle
-
-    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
-    try:
-        chart = scenario.chart
-        x0, x1, y0, y1 = chart.extent_xy_m
-        if chart.land.any():
-            ax.imshow(np.where(chart.land, 1.0, np.nan), origin="lower", extent=(x0, x1, y0, y1), cmap="Greys",
-                      vmin=0.0, vmax=1.6, interpolation="nearest", zorder=0)
-        for k, o in enumerate(scenario.obstacles):
-            first = k == 0
-            ax.add_patch(Circle(o.xy_m, o.collision_radius_m, facecolor="tab:red", alpha=0.18, edgecolor="tab:red",
-                                label="obstacle, collision radius" if first else None))
-            ax.add_patch(Circle(o.xy_m, o.collision_radius_m + scenario.sensing.range_m, fill=False,
-                                edgecolor="tab:red", linestyle=":", linewidth=0.8, alpha=0.6,
-                                label="sensing range" if first else None))
-            ax.plot(*o.xy_m, marker="x", color="tab:red", markersize=8, linestyle="none")
-        leader = scenario.leader.sysid
-        colors = plt.get_cmap("tab10")
-        all_xy = [np.asarray(scenario.mission.waypoints_xy_m)]
-        for k, (sysid, track) in enumerate(sorted(tracks.items())):
-            if not len(track.t_s):
-                continue
-            color = "black" if sysid == leader else colors((k % 9) + 1)
-            label = f"leader {sysid}" if sysid == leader else f"follower {sysid}"
-            ax.plot(track.xy_m[:, 0], track.xy_m[:, 1], color=color, linewidth=1.6 if sysid == leader else 1.1,
-                    label=label)
-            ax.plot(*track.xy_m[0], marker="o", color=color, markersize=6)
-            ax.plot(*track.xy_m[-1], marker="s", color=color, markersize=4)
-            all_xy.append(track.xy_m)
-        wps = np.asarray(scenario.mission.waypoints_xy_m)
-        ax.plot(wps[:, 0], wps[:, 1], marker="*", color="gold", markeredgecolor="black", markersize=13,
-                linestyle="none", label="goal")
-        if len(virtual_obstacles_xy_m):
-            v = np.asarray(virtual_obstacles_xy_m, dtype=float).reshape(-1, 2)
-            ax.plot(v[:, 0], v[:, 1], marker="x", color="red", markersize=9, markeredgewidth=2, linestyle="none",
-                    label="virtual obstacle")
-        pts = np.concatenate(all_xy + [np.asarray([o.xy_m for o in scenario.obstacles]).reshape(-1, 2)])
-        margin = max(300.0, 0.08 * float(np.ptp(pts, axis=0).max()))
-        ax.set_xlim(max(x0, pts[:, 0].min() - margin), min(x1, pts[:, 0].max() + margin))
-        ax.set_ylim(max(y0, pts[:, 1].min() - margin), min(y1, pts[:, 1].max() + margin))
-        ax.set_aspect("equal")
-        ax.set_xlabel("x east (m)")
-        ax.set_ylabel("y north (m)")
-        ax.set_title(f"{scenario.name}: trajectories")
-        ax.grid(True, linewidth=0.3, alpha=0.5)
-        ax.legend(loc="best", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(path)
-    finally:
-        plt.close(fig)
-
-
-def draw_formation_error(
-    path: Path, *, scenario: Scenario, tracks: Mapping[int, Track], episodes: Sequence[Episode] = (),
-    converged_s: float | None = None,
-) -> None:
-    """Each follower's slot error over time in minutes, the tolerance, the avoidance episodes
-    shaded (the paper's figures 18, 22, 28)."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(9, 4.5), dpi=110)
-    try:
-        colors = plt.get_cmap("tab10")
-        followers = [v.sysid for v in scenario.followers]
-        for k, sysid in enumerate(sorted(tracks)):
-            if sysid not in followers:
-                continue
-            track = tracks[sysid]
-            color = colors((k % 9) + 1)
-            ax.plot(track.t_s / 60.0, np.maximum(track.slot_error_m, 1e-3), color=color, linewidth=1.1, label=f"follower {sysid}")
-            for ep in episodes:
-                if ep.sysid == sysid:
-                    ax.axvspan(ep.start_s / 60.0, ep.end_s / 60.0, color=color, alpha=0.15, linewidth=0)
-        ax.axhline(scenario.formation.tolerance_m, color="grey", linestyle="--", linewidth=0.9,
-                   label=f"tolerance {scenario.formation.tolerance_m:g} m")
-        if converged_s is not None:
-            ax.axvline(converged_s / 60.0, color="black", linestyle=":", linewidth=0.9,
-                       label=f"converged {converged_s / 60.0:.1f} min")
-        ax.set_xlabel("time (min)")
-        ax.set_ylabel("slot error (m)")
-        ax.set_yscale("log")  # errors span kilometres at the start to metres in formation
-        ax.set_ylim(bottom=scenario.formation.tolerance_m / 20.0)
-        ax.set_title(f"{scenario.name}: position error of each follower (shaded: avoidance)")
-        ax.grid(True, linewidth=0.3, alpha=0.5)
-        if followers:
-            ax.legend(loc="upper right", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(path)
-    finally:
-        plt.close(fig)
-
-
 def write_report(
     *, scenario: Scenario, out_dir: Path, completed: bool, wall_time_s: float, plots: bool = True,
     restarts: Sequence[Mapping[str, Any]] | None = None,
@@ -493,7 +420,9 @@ def write_report(
         tracks = read_trajectory(out_dir / TRAJECTORY_FILE)
         episodes = [Episode(sysid=ep["sysid"], start_s=ep["start_s"], end_s=ep["end_s"]) for ep in metrics["avoidance"]]
         draw_trajectory(out_dir / TRAJECTORY_PICTURE, scenario=scenario, tracks=tracks,
-                        virtual_obstacles_xy_m=[v["xy_m"] for v in metrics["virtual_obstacles"]])
+                        virtual_obstacles_xy_m=[v["xy_m"] for v in metrics["virtual_obstacles"]],
+                        formation_changes=metrics["formation_changes"])
         draw_formation_error(out_dir / FORMATION_ERROR_PICTURE, scenario=scenario, tracks=tracks,
-                             episodes=episodes, converged_s=metrics["formation_converged_s"])
+                             episodes=episodes, converged_s=metrics["formation_converged_s"],
+                             formation_changes=metrics["formation_changes"])
     return metrics
