@@ -23,6 +23,11 @@ when a centre went inside an obstacle's circle, 0 on land), and the least centre
 distance between two vessels; and the least land clearance from a hull's edge
 (``min_land_clearance_m``: centre clearance minus ``hull_radius_m``, clamped at 0 when aground;
 ``inf`` on a chart without land).
+
+Slot errors (trajectory.csv's ``slot_error_m``): each follower's distance from its slot of the
+moment, the slot of the formation's shape the leader last commanded (:meth:`World.set_shape`,
+set by :mod:`sim.formation_shape` from what the leader puts on the air; the open-water V until
+then), rotated with the leader's course over ground about its position.
 """
 
 from __future__ import annotations
