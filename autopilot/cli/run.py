@@ -189,7 +189,9 @@ def format_summary(result, out: Path) -> str:
         + (f" ({rtf:.1f}x real time)" if rtf else ""),
         f"  collisions: {coll}",
         f"  min obstacle clearance {metres(m['min_obstacle_clearance_m'])}, "
-        f"min vessel separation {metres(m['min_vessel_separation_m'])}",
+        f"min vessel separation {metres(m['min_vessel_separation_m'])}"
+        + (f", min land clearance {m['min_land_clearance_m']:.1f} m (hull's edge)"
+           if m.get("min_land_clearance_m") is not None else ""),
         f"  formation converged: {'never' if conv is None else f'{conv:.0f} s ({conv / 60:.1f} min)'}; "
         f"avoidance episodes: {len(avoid)}"
         + (f" ({', '.join(str(a['sysid']) for a in avoid)})" if avoid else ""),
