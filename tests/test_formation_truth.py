@@ -18,8 +18,8 @@ from autopilot.formation.events import EventKind
 from autopilot.formation.slots import FormationShape, shaped_slots_fwd_stbd_m, slot_offset_xy_m
 from autopilot.ground.formation_metrics import HULL_RADIUS_M, formation_in_tolerance, min_land_clearance_m
 from autopilot.ground.pictures import draw_formation_error, draw_trajectory, shape_varies
-from autopilot.ground.report import (Episode, Track, build_metrics, formation_changes, parse_event_text,
-                                     read_trajectory)
+from autopilot.ground.report import (Episode, FormationEvent, Track, build_metrics, formation_changes,
+                                     parse_event_text, read_trajectory)
 from autopilot.mavlink.telemetry import named_value_float
 from autopilot.navigation.chart import Chart
 from autopilot.scenario import load_scenario
@@ -247,9 +247,8 @@ def test_never_converged_no_slot_error_and_no_follower():
 # FORM events: metrics.json and the pictures
 # ------------------------------------------------------------------------------------------------
 def test_the_leaders_form_events_are_its_formation_changes():
-    assert parse_event_text("FORM scale=0.60 t=123.4") == dataclasses.replace(
-        parse_event_text("FORM scale=0.60 t=123.4"), kind=EventKind.FORMATION_SHAPE, shape="scaled", scale=0.6,
-        t_s=123.4)
+    assert parse_event_text("FORM scale=0.60 t=123.4") == FormationEvent(kind=EventKind.FORMATION_SHAPE, shape="scaled",
+                                                                          scale=0.6, t_s=123.4)
     column, v = parse_event_text("FORM column t=200.0"), parse_event_text("FORM V t=300.0")
     assert (column.kind, column.shape, column.scale, column.t_s) == (EventKind.FORMATION_SHAPE, "column", None, 200.0)
     assert (v.shape, v.scale) == ("V", 1.0)
