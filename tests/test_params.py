@@ -64,6 +64,10 @@ def test_table_names_fit_param_set_and_defaults_are_valid():
     ({"CRUISE_SPEED": 14.0}, "CRUISE_SPEED"),  # above SPD_MAX = 25 kn
     ({"FORM_SPD_MAX": 5.0}, "FORM_SPD_MAX"),  # below the cruise speed
     ({"APF_VRHO0": 300.0}, "APF_VRHO0"),  # beyond APF_RHO0
+    ({"FORM_SPD_MAX": 8.5}, "FORM_SLOT_SPD"),  # FORM_SPD_MAX - CRUISE_SPEED = 0.78 m/s < FORM_SLOT_SPD
+    ({"CRUISE_SPEED": 12.0}, "FORM_SLOT_SPD"),  # the followers could not keep up with the moving slots
+    ({"FORM_SCL_MIN": 0.1}, "FORM_SCL_MIN"),
+    ({"FORM_ADAPT": 0.5}, "FORM_ADAPT"),
     ({"NO_SUCH": 1.0}, "NO_SUCH"),
 ])
 def test_bad_values_and_combinations_are_refused_naming_the_parameter(changes, names):
@@ -72,9 +76,10 @@ def test_bad_values_and_combinations_are_refused_naming_the_parameter(changes, n
 
 
 def test_with_values_checks_changes_together():
-    params = Params.defaults().with_values({"SPD_MAX": 15.0, "FORM_SPD_MAX": 15.0, "CRUISE_SPEED": 14.0})
-    assert params["CRUISE_SPEED"] == 14.0
-    assert Params.defaults()["CRUISE_SPEED"] != 14.0  # immutable
+    # (CRUISE_SPEED at most FORM_SPD_MAX - FORM_SLOT_SPD: the followers keep up with a changing shape)
+    params = Params.defaults().with_values({"SPD_MAX": 15.0, "FORM_SPD_MAX": 15.0, "CRUISE_SPEED": 13.5})
+    assert params["CRUISE_SPEED"] == 13.5
+    assert Params.defaults()["CRUISE_SPEED"] != 13.5  # immutable
 
 
 @given(st.floats(min_value=1.0, max_value=1000.0))

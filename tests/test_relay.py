@@ -311,7 +311,8 @@ def test_vessel_3_beyond_the_leaders_range_gets_its_state_and_route_through_2(tm
                                           0.2 * k), 0.2 * k)
     assert not any(dst == 3 and src == 1 for dst, src, _ in radio.heard)  # 3 never hears 1 itself
     assert LEADER in cores[3].peers.fresh(cores[3].vessel_time_s(2.8), 3.0)
-    assert 3 <= cores[2].relay.counters.relayed <= 4 and cores[3].relay.counters.unwrapped >= 3
+    # (and the leader's shape, FORM_SCL and FORM_COL, relayed as they come: twice a second)
+    assert 3 + 6 <= cores[2].relay.counters.relayed <= 4 + 6 and cores[3].relay.counters.unwrapped >= 3 + 6
     # the route: announced, sent to 2 and (relayed both ways through 2) to 3
     job = start_mission(cores[1], now=3.0)
     radio.deliver(1, cores[1].plan_finished(job, route=job.run(), error=None, now=3.0), 3.0)

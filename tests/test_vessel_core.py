@@ -113,7 +113,10 @@ def test_each_hil_state_gets_one_answer_first_with_its_time(scenario):
     # the first state: every stream is due on the simulation clock; the peer stream to the fleet
     gcs_types = [t.message.get_type() for t in out.transmits if t.to is To.GROUND_STATIONS]
     assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD", "SYS_STATUS"} <= set(gcs_types)
-    assert [t.message.get_type() for t in out.transmits if t.to is To.FLEET] == ["GLOBAL_POSITION_INT"]
+    # (and the leader's formation shape, FORM_SCL and FORM_COL: autopilot.vessel.shape_link)
+    assert [t.message.get_type() for t in out.transmits if t.to is To.FLEET] == ["GLOBAL_POSITION_INT",
+                                                                                 "NAMED_VALUE_FLOAT",
+                                                                                 "NAMED_VALUE_FLOAT"]
     # the next state 0.1 s later: GLOBAL_POSITION_INT not due yet (5 Hz), the answer still first
     out = core.receive(Link.SIM, hil(12.6), SIM_ADDR, 0.31)
     assert types(out)[0] == "HIL_ACTUATOR_CONTROLS" and out.transmits[0].message.time_usec == 12_600_000

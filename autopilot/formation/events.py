@@ -13,6 +13,7 @@ parses back (:func:`autopilot.ground.report.parse_event_text`, the one parser).
 | FORMATION_LAW | a follower's fallbacks | :class:`FormationChoice` | INFO consensus, NOTICE a fallback, WARNING none | ``FOLLOW: <reason>`` |
 | LEADER_LOST | the lost-leader failsafe | :class:`LeaderLost` | CRITICAL | ``Leader lost: <continuing on its route, holding, RTL> t=<s>`` |
 | LEADER_REGAINED | the lost-leader failsafe | :class:`LeaderRegained` | INFO | ``Leader regained t=<s>`` |
+| FORMATION_SHAPE | the leader's shape schedule | :class:`FormationShapeChanged` | NOTICE | ``FORM scale=<0.00> t=<s>``, ``FORM column t=<s>``, ``FORM V t=<s>`` |
 
 Every text fits a STATUSTEXT (at most 50 characters) for positions within +-100 km and times
 below 10^5 s. Positions are the local frame (x east, y north, metres), times the vessel's
@@ -22,6 +23,7 @@ simulation seconds. The kinds' values are the names the MQTT bridge publishes th
 from __future__ import annotations
 
 import enum
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import ClassVar
@@ -47,6 +49,8 @@ class EventKind(enum.StrEnum):
     LEADER_LOST = "leader_lost"
     #: ... and it is heard again
     LEADER_REGAINED = "leader_regained"
+    #: the leader commands another shape of the formation (scaled V, column, whole V again)
+    FORMATION_SHAPE = "formation_shape"
 
 
 class LostLeaderAction(enum.IntEnum):
@@ -211,8 +215,32 @@ class LeaderRegained:
         return statustext(self)
 
 
+@dataclass(frozen=True, kw_only=True)
+class FormationShapeChanged:
+    """At ``t_s`` the leader commands the formation's shape ``scale`` (0, 1] and ``column``
+    [0, 1] (:class:`autopilot.formation.slots.FormationShape`; raised by
+    :func:`autopilot.formation.shape_schedule.shape_events`): a new 0.1 step of scale, the
+    column reached or left, or the whole V back. :attr:`shape` is "column", "V" or "scaled"."""
+
+    kind: ClassVar[EventKind] = EventKind.FORMATION_SHAPE
+    severity: ClassVar[int] = mavlink.MAV_SEVERITY_NOTICE
+    t_s: float
+    scale: float
+    column: float
+
+    @property
+    def shape(self) -> str:
+        if self.column >= 1.0:
+            return "column"
+        return "V" if self.column <= 0.0 and self.scale >= 1.0 else "scaled"
+
+    @property
+    def text(self) -> str:
+        return statustext(self)
+
+
 FormationEvent = (AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded | MarkedObstacle | FormationChoice
-                  | LeaderLost | LeaderRegained)
+                  | LeaderLost | LeaderRegained | FormationShapeChanged)
 #: The events of the APF state machine (:func:`autopilot.formation.apf.step_avoidance`).
 AvoidanceEvent = AvoidanceEntered | AvoidanceLeft | VirtualObstacleAdded
 
@@ -236,7 +264,29 @@ def statustext(event: FormationEvent) -> str:
             return f"Leader lost: {action.words} t={t_s:.1f}"
         case LeaderRegained(t_s=t_s):
             return f"Leader regained t={t_s:.1f}"
+        case FormationShapeChanged(t_s=t_s, scale=scale):
+            match event.shape:
+                case "column":
+                    return f"FORM column t={t_s:.1f}"
+                case "V":
+                    return f"FORM V t={t_s:.1f}"
+            return f"FORM scale={scale:.2f} t={t_s:.1f}"
     raise TypeError(f"not a formation event: {event!r}")
+
+
+_SHAPE_TEXT = re.compile(r"^FORM (?:scale=(\d+(?:\.\d*)?)|(column)|(V))(?:\s|$)")
+
+
+def parse_shape_text(text: str) -> tuple[str, float | None] | None:
+    """The (shape, scale) of a :class:`FormationShapeChanged`'s text (its inverse; the ground's
+    :func:`autopilot.ground.report.parse_event_text` reads it through this): ("scaled", s),
+    ("column", None) or ("V", 1.0); None for any other text."""
+    m = _SHAPE_TEXT.match(text.strip())
+    if m is None:
+        return None
+    if m.group(2):
+        return "column", None
+    return ("V", 1.0) if m.group(3) else ("scaled", float(m.group(1)))
 
 
 def _ids(sysids: Iterable[int]) -> str:

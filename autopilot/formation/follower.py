@@ -15,7 +15,10 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
    vessels it ``listens_to``; the leader alone; the leader dead-reckoned along its route; or
    nothing (hold). Every change is announced once (its :class:`autopilot.formation.events.FormationChoice`).
 3. **The slot** eta_i (:func:`autopilot.formation.slots.slot_offset_xy_m`) rotated with the leader's
-   course, and its rate eta_i' (:func:`autopilot.formation.slots.slot_velocity_xy_mps`).
+   course, under the shape the leader commands (:attr:`Follower.shape_track`, issue 13:
+   :func:`autopilot.formation.slots.shaped_slot_fwd_stbd_m`; its neighbours' slots too), and its rate
+   eta_i' (:func:`autopilot.formation.slots.shaped_slot_velocity_xy_mps`: the turn's swing plus the
+   shape's own change).
 4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
    ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
 5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.avoidance.step_avoidance`) with the slot as
@@ -46,7 +49,9 @@ from autopilot.formation.consensus import (
     propagate_along_route, saturate_velocity_mps, slot_tracking_velocity_mps, velocity_to_setpoints,
 )
 from autopilot.formation.events import FormationChoice, FormationEvent, FormationSource
-from autopilot.formation.slots import slot_offset_xy_m, slot_velocity_xy_mps
+from autopilot.formation.shape_track import ShapeTrack
+from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, shaped_slot_fwd_stbd_m,
+                                       shaped_slot_velocity_xy_mps, slot_offset_xy_m)
 from autopilot.geo import wrap_pi
 from autopilot.state import NavState
 from autopilot.formation.lookout import Obstacles
@@ -99,6 +104,10 @@ class Follower:
     #: the leader's route as it last sent it (local metres), for dead reckoning
     leader_route_xy_m: tuple[Point, ...] = ()
     avoidance: AvoidanceState = field(default_factory=AvoidanceState)
+    #: every follower's slot in the column (line ahead; None: at the V's first rank's distance)
+    column_slots_fwd_stbd_m: Mapping[int, tuple[float, float]] | None = None
+    #: the shape the leader commands, as heard (FORM_SCL / FORM_COL)
+    shape_track: ShapeTrack = field(default_factory=ShapeTrack)
     _gains: FormationGains = field(init=False)
     _apf: ApfParams = field(init=False)
     _peer: PeerRepulsionParams = field(init=False)
@@ -109,7 +118,19 @@ class Follower:
     def __post_init__(self) -> None:
         if self.sysid not in self.slots_fwd_stbd_m:
             raise ValueError(f"follower {self.sysid} has no slot")
+        if self.column_slots_fwd_stbd_m is None:
+            spacing = min(math.hypot(*v) for v in self.slots_fwd_stbd_m.values())
+            self.column_slots_fwd_stbd_m = column_slots_fwd_stbd_m(self.slots_fwd_stbd_m, spacing_m=spacing)
         self.set_params(self.params)
+
+    def shaped_slot_fwd_stbd_m(self, sysid: int, shape: FormationShape) -> tuple[float, float]:
+        """Follower ``sysid``'s slot under ``shape`` (leader frame, m)."""
+        return shaped_slot_fwd_stbd_m(self.slots_fwd_stbd_m[sysid], self.column_slots_fwd_stbd_m[sysid], shape)
+
+    def shaped_slots_fwd_stbd_m(self, now_s: float) -> dict[int, tuple[float, float]]:
+        """Every follower's slot under the shape commanded at ``now_s`` (leader frame, m)."""
+        shape = self.shape_track.at(now_s)
+        return {s: self.shaped_slot_fwd_stbd_m(s, shape) for s in self.slots_fwd_stbd_m}
 
     def set_params(self, params: ParamValues) -> None:
         """Put new parameter values in force (they are valid: :class:`autopilot.vessel.params.Params` checked them)."""
@@ -172,16 +193,18 @@ class Follower:
                                 avoiding=False, events=events)
 
         own = np.array(nav.xy_m)
-        slot = self.slots_fwd_stbd_m[self.sysid]
-        eta = slot_offset_xy_m(slot, leader.course_rad)
-        eta_rate = slot_velocity_xy_mps(slot, leader.course_rad, leader.turn_rate_radps)
+        shape = self.shape_track.at(now)
+        eta = slot_offset_xy_m(self.shaped_slot_fwd_stbd_m(self.sysid, shape), leader.course_rad)
+        eta_rate = shaped_slot_velocity_xy_mps(self.slots_fwd_stbd_m[self.sysid],
+                                               self.column_slots_fwd_stbd_m[self.sysid], shape, leader.course_rad,
+                                               leader.turn_rate_radps)
         goal = leader.xy_m + eta
         gains = self._gains
         if choice.source == FormationSource.CONSENSUS:
             neighbours_xy = [leader.xy_m if j == self.leader_sysid else fresh[j].predicted_xy_m(now)
                              for j in choice.neighbours]
             neighbours_eta = [np.zeros(2) if j == self.leader_sysid
-                              else slot_offset_xy_m(self.slots_fwd_stbd_m[j], leader.course_rad)
+                              else slot_offset_xy_m(self.shaped_slot_fwd_stbd_m(j, shape), leader.course_rad)
                               for j in choice.neighbours]
             velocity = consensus_velocity_mps(
                 own_xy_m=own, own_slot_xy_m=eta, neighbours_xy_m=neighbours_xy, neighbours_slot_xy_m=neighbours_eta,

@@ -15,6 +15,12 @@ re-plans from where it is around everything marked so far (``RPL_DIST = 0``: nev
 leaves the leader's own obstacles open (sec. V.B); the default ``RPL_DIST`` is the influence
 distance, so the leader re-plans for what would make its followers avoid.
 
+**Shape** (:meth:`Leader.update_shape`, issue 13): the formation's scale and blend to a column
+from :mod:`autopilot.formation.shape_schedule`, on the scenario's chart with the found objects
+as discs of their sensed extent, along the route it sails; :attr:`Leader.shape` is what it
+commands (the vessel broadcasts it: :mod:`autopilot.vessel.shape_link`), and its slots
+(:meth:`Leader.shaped_slots_fwd_stbd_m`) are the shaped ones.
+
 **Pace** (:meth:`Leader.cruise_speed_mps`): ``CRUISE_SPEED`` times
 :func:`autopilot.formation.consensus.leader_pace_factor` of the fresh followers' slot errors (their
 positions from the peer table against their slots about the leader), with ``FORM_PACE`` per
@@ -33,9 +39,11 @@ import numpy as np
 
 from autopilot.navigation.chart import Chart
 from autopilot.formation.consensus import leader_pace_factor
-from autopilot.formation.events import MarkedObstacle
+from autopilot.formation.events import FormationShapeChanged, MarkedObstacle
+from autopilot.formation.shape_schedule import ShapeParams, ShapeSchedule
 from autopilot.state import NavState
-from autopilot.formation.slots import slot_offset_xy_m
+from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, shaped_slot_fwd_stbd_m,
+                                       slot_offset_xy_m)
 from autopilot.formation.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, sensed_objects
 from autopilot.scenario import ParamValues
 from autopilot.formation.peers import PeerTable
@@ -74,9 +82,41 @@ class Leader:
     #: the mission's FMS saturation distance, m (None: the planner's default)
     safety_distance_m: float | None = None
     marked: list[MarkedObstacle] = field(default_factory=list)
+    #: every follower's slot in the column (line ahead; None: at the V's first rank's distance)
+    column_slots_fwd_stbd_m: Mapping[int, tuple[float, float]] | None = None
+    #: the found objects as the sensor showed them: (centre_xy_m, radius_m), without RPL_MARGIN
+    found: list[tuple[Point, float]] = field(default_factory=list)
+    schedule: ShapeSchedule = field(init=False)
+
+    def __post_init__(self) -> None:
+        if self.column_slots_fwd_stbd_m is None:
+            spacing = min((math.hypot(*v) for v in self.slots_fwd_stbd_m.values()), default=0.0)
+            self.column_slots_fwd_stbd_m = column_slots_fwd_stbd_m(self.slots_fwd_stbd_m, spacing_m=spacing)
+        # the scenario's chart: found objects come as discs of their own extent (not RPL_MARGIN's)
+        self.schedule = ShapeSchedule(chart=self.chart, v_slots_fwd_stbd_m=self.slots_fwd_stbd_m,
+                                      column_slots_fwd_stbd_m=self.column_slots_fwd_stbd_m,
+                                      params=ShapeParams.from_params(self.params))
 
     def set_params(self, params: ParamValues) -> None:
         self.params = params
+        self.schedule.set_params(ShapeParams.from_params(params))
+
+    @property
+    def shape(self) -> FormationShape:
+        """The shape the leader commands now (:mod:`autopilot.formation.shape_schedule`)."""
+        return self.schedule.shape
+
+    def shaped_slots_fwd_stbd_m(self) -> dict[int, tuple[float, float]]:
+        """Every follower's slot under :attr:`shape` (leader frame, m)."""
+        return {s: shaped_slot_fwd_stbd_m(v, self.column_slots_fwd_stbd_m[s], self.shape)
+                for s, v in self.slots_fwd_stbd_m.items()}
+
+    def update_shape(self, *, nav: NavState, route_xy_m: Sequence[Point], segment_index: int
+                     ) -> tuple[FormationShapeChanged, ...]:
+        """One step of the shape schedule on the route being sailed; its events."""
+        return self.schedule.step(time_s=nav.time_s, xy_m=nav.xy_m, route_xy_m=route_xy_m,
+                                  segment_index=segment_index, speed_mps=self.params["CRUISE_SPEED"],
+                                  discs_xy_m=[c for c, _ in self.found], discs_radius_m=[r for _, r in self.found])
 
     def cruise_speed_mps(self, *, nav: NavState, peers: PeerTable) -> float:
         """The speed to sail the route at now (the pace; see the module's docstring), m/s."""
@@ -86,9 +126,10 @@ class Leader:
             return cruise
         fresh = peers.fresh(nav.time_s, p["PEER_TIMEOUT_S"])
         own = np.asarray(nav.xy_m, dtype=float)
+        slots = self.shaped_slots_fwd_stbd_m()
         errors = [float(np.hypot(*(state.predicted_xy_m(nav.time_s) - own
-                                   - slot_offset_xy_m(self.slots_fwd_stbd_m[s], nav.course_rad))))
-                  for s, state in fresh.items() if s in self.slots_fwd_stbd_m]
+                                   - slot_offset_xy_m(slots[s], nav.course_rad))))
+                  for s, state in fresh.items() if s in slots]
         factor = leader_pace_factor(slot_errors_m=errors, pace_per_m=p["FORM_PACE"] / 1000.0,
                                     min_factor=p["FORM_PACE_MIN"], tolerance_m=self.tolerance_m)
         return cruise * factor
@@ -115,6 +156,7 @@ class Leader:
             threat = within_m > 0.0 and bool(ahead) and (
                 distance_to_polyline_m(o.centre_xy_m, ahead) - o.radius_m <= within_m)
             marks.append(MarkedObstacle(centre_xy_m=o.centre_xy_m, radius_m=radius, t_s=nav.time_s, threat=threat))
+            self.found.append((o.centre_xy_m, o.radius_m))
         self.chart = self.chart.with_land_discs(np.array([m.centre_xy_m for m in marks]),
                                                 np.array([m.radius_m for m in marks]))
         self.marked.extend(marks)

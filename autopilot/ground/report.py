@@ -9,8 +9,7 @@ pictures, from what the simulator wrote (``trajectory.csv``, ``sim-events.jsonl`
     AVOID enter [anything]              the follower begins an avoidance episode
     AVOID leave [anything]              ... and ends it
     VOBST x=<x_m> y=<y_m> [anything]    it added a virtual obstacle at (x_m, y_m)
-    REPLAN x=<x_m> y=<y_m> [anything]   the leader found an obstacle about (x_m, y_m) that
-                                        threatens its route, and re-plans round it
+    REPLAN x=<x_m> y=<y_m> [anything]   the leader re-plans round an obstacle it found about (x_m, y_m)
     Leader lost: <action> [anything]    the lost-leader failsafe ("continuing on its route", "holding", "RTL")
     Leader regained [anything]          ... and the leader is heard again
 
@@ -44,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.formation.events import EventKind
+from autopilot.formation.events import EventKind, parse_shape_text
 from autopilot.ground.formation_metrics import (episode_cause, formation_rms_error_m, min_obstacle_clearance_m,
                                                 min_vessel_separation_m)
 from autopilot.ground.radio_metrics import radio_metrics
@@ -57,8 +56,6 @@ GCS_EVENTS_FILE = "gcs-events.jsonl"
 METRICS_FILE = "metrics.json"
 TRAJECTORY_PICTURE = "trajectory.png"
 FORMATION_ERROR_PICTURE = "formation-error.png"
-
-#: The kinds :func:`parse_event_text` reads, by the formation's own event kinds.
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _T_WORD = re.compile(rf"(?:^|\s)t=({_NUMBER})(?:\s|$)")
@@ -85,11 +82,13 @@ class FormationEvent:
     action: str | None = None
     #: AVOIDANCE_ENTERED: the nearest obstacle's clearance the follower reported, m
     clearance_m: float | None = None
+    shape: str | None = None  # FORMATION_SHAPE: "V", "scaled" or "column" (events.parse_shape_text) ...
+    scale: float | None = None  # ... and its scale (None for the column: its text does not say)
 
 
 def parse_event_text(text: str) -> FormationEvent | None:
-    """The formation event a STATUSTEXT announces (see the module's docstring), or None for
-    any other text."""
+    """The formation event a STATUSTEXT announces (the module's docstring; the leader's shape, ``FORM scale=0.60``,
+    ``FORM column``, ``FORM V``: :func:`autopilot.formation.events.parse_shape_text`), or None for any other text."""
     text = text.strip()
     t_match = _T_WORD.search(text)
     t_s = float(t_match.group(1)) if t_match else None
@@ -106,6 +105,8 @@ def parse_event_text(text: str) -> FormationEvent | None:
         if m.group(2):
             return FormationEvent(kind=EventKind.LEADER_REGAINED, t_s=t_s)
         return FormationEvent(kind=EventKind.LEADER_LOST, action=m.group(1), t_s=t_s)
+    if (shape := parse_shape_text(text)) is not None:
+        return FormationEvent(kind=EventKind.FORMATION_SHAPE, shape=shape[0], scale=shape[1], t_s=t_s)
     if _HUMAN_ENTER.match(text):
         return FormationEvent(kind=EventKind.AVOIDANCE_ENTERED, t_s=t_s)
     if _HUMAN_LEAVE.match(text):

@@ -30,7 +30,8 @@ What the vessel does, by link:
   this vessel's to the fleet at 5 Hz of simulation time; the leader's route to each follower (:mod:`autopilot.vessel.route_delivery`),
   in versions it announces; a message addressed to another vessel (a radio hears all in range) is
   not for this one; a follower relays the leader's traffic and every vessel takes relayed frames
-  as heard from their origin (:mod:`autopilot.vessel.relay`, TUNNEL; no address check for them).
+  as heard from their origin (:mod:`autopilot.vessel.relay`, TUNNEL; no address check for them);
+  the leader's formation shape (NAMED_VALUE_FLOAT ``FORM_SCL``/``FORM_COL``, :mod:`autopilot.vessel.shape_link`).
 
 The vessel's clock (:meth:`VesselCore.vessel_time_s`) is simulation time (HIL ``time_usec``)
 while states come within ``SIM_TIMEOUT_S``, else host time since :meth:`VesselCore.start`;
@@ -81,6 +82,7 @@ from autopilot.vessel.peer_link import PeerAddresses
 from autopilot.vessel.pilot import Pilot
 from autopilot.vessel.relay import ROUTE_VERSION_NAME, Relay
 from autopilot.vessel.route_delivery import RouteDelivery, RouteReceiver
+from autopilot.vessel.shape_link import ShapeBroadcast, take_shape
 from autopilot.vessel.sim_link import SimLinkGate, SimLinkLimits
 from autopilot.vessel.streams import GroundStations, Telemetry
 
@@ -166,9 +168,9 @@ class VesselCore:
         self.route_receiver = (None if self.pilot.follower is None
                                else RouteReceiver(self, leader=scenario.leader.sysid))
         #: the services whose timers run on the vessel's clock (each with ``next_timer()`` and
-        #: ``handle_timer(out, now)``, vessel s; see the module's docstring)
-        self.clock_services: tuple[Any, ...] = tuple(s for s in (self.route_receiver, self.route_delivery)
-                                                     if s is not None)
+        #: ``handle_timer(out, now)``, vessel s; see the module's docstring; the leader's shape: shape_link)
+        services = (self.route_receiver, self.route_delivery, ShapeBroadcast(self) if followers else None)
+        self.clock_services: tuple[Any, ...] = tuple(s for s in services if s is not None)
         self.relay = Relay.for_vessel(scenario, sysid=sysid, relays=self.pilot.follower is not None)
         self.flight = FlightRecorder(self, store=store, resume=resume)
         self.nav: NavState | None = None
@@ -414,6 +416,9 @@ class VesselCore:
         if mtype == "NAMED_VALUE_INT":
             if self.route_receiver is not None and src == self.scenario.leader.sysid and msg.name == ROUTE_VERSION_NAME:
                 self.route_receiver.announcement(out, msg, vessel_s)
+            return
+        if mtype == "NAMED_VALUE_FLOAT":  # the leader's shape (FORM_SCL, FORM_COL: shape_link)
+            self.invalid_peer_messages += not take_shape(self.pilot.follower, msg, src == self.scenario.leader.sysid)
             return
         if mtype in PROTOCOL_MESSAGES and msg.target_system in (0, self.sysid):  # (a radio hears all)
             if self.route_receiver is not None:

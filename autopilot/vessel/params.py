@@ -35,6 +35,7 @@ from types import MappingProxyType
 from autopilot.formation.apf import APF_PARAM_NAMES, PEER_PARAM_NAMES, ApfParams, PeerRepulsionParams
 from autopilot.formation.consensus import FORMATION_PARAM_NAMES, FormationGains
 from autopilot.formation.lost_leader import LOST_LEADER_PARAM_NAMES, LostLeaderParams
+from autopilot.formation.shape_schedule import SHAPE_PARAM_NAMES, ShapeParams
 from autopilot.scenario import Scenario, ScenarioError
 from autopilot.units import KNOT_MPS
 from autopilot.vessel.backoff import BACKOFF_PARAM_NAMES, Backoff
@@ -91,6 +92,7 @@ LAW_PARAMS: tuple[tuple[type, Mapping[str, str]], ...] = (
     (Backoff, BACKOFF_PARAM_NAMES),
     (RelayParams, RELAY_PARAM_NAMES),
     (LostLeaderParams, LOST_LEADER_PARAM_NAMES),
+    (ShapeParams, SHAPE_PARAM_NAMES),
 )
 
 
@@ -161,6 +163,23 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
                           "its worst follower's slot error beyond the tolerance; 0 = off"),
     ParamSpec(name="FORM_PACE_MIN", unit="1", min_value=0.1, max_value=1.0, default=0.5,
               description="the leader's pace never drops below this fraction of CRUISE_SPEED"),
+    # -- the formation in confined water (issue 13): ShapeParams's fields and defaults ------
+    ParamSpec(name="FORM_ADAPT", unit="1", min_value=0, max_value=1, default=_LAW_DEFAULT["FORM_ADAPT"], integer=True,
+              description="1: the leader adapts the formation's shape (scale, column) to the water; "
+                          "0: the open-water V everywhere"),
+    ParamSpec(name="FORM_SCL_MIN", unit="1", min_value=0.2, max_value=1.0, default=_LAW_DEFAULT["FORM_SCL_MIN"],
+              description="s_min: the least scale of the V before the formation becomes a column"),
+    ParamSpec(name="FORM_LAND_SAFE", unit="m", min_value=0.0, max_value=500.0,
+              default=_LAW_DEFAULT["FORM_LAND_SAFE"],
+              description="every slot (its centre) at least this far from land and from found "
+                          "obstacles' edges, m"),
+    ParamSpec(name="FORM_LOOKAHEAD", unit="s", min_value=0.0, max_value=1200.0,
+              default=_LAW_DEFAULT["FORM_LOOKAHEAD"],
+              description="the shape is reached this long before the leader is where it is needed "
+                          "(the followers' settling margin, beyond the morph time), s"),
+    ParamSpec(name="FORM_SLOT_SPD", unit="m/s", min_value=0.1, max_value=5.0, default=_LAW_DEFAULT["FORM_SLOT_SPD"],
+              description="while the shape changes no slot moves faster than this relative to the "
+                          "leader, m/s (< FORM_SPD_MAX - CRUISE_SPEED)"),
     # -- improved APF (issue 5): ApfParams's fields and defaults ------------------------------
     ParamSpec(name="APF_K_ATT", unit="1/s", min_value=1e-4, max_value=10.0, default=_LAW_DEFAULT["APF_K_ATT"],
               description="APF attraction gain k toward the slot (paper eq. 24-25): m/s per m, 1/s"),
@@ -260,6 +279,10 @@ def _check_combination(values: Mapping[str, float]) -> None:
             law.from_params(values)
         except ValueError as exc:
             raise ParamError(_named(str(exc), names)) from None
+    if values["FORM_SLOT_SPD"] >= values["FORM_SPD_MAX"] - values["CRUISE_SPEED"]:
+        raise ParamError(f"FORM_SLOT_SPD: {values['FORM_SLOT_SPD']:g} m/s is not below FORM_SPD_MAX - CRUISE_SPEED "
+                         f"= {values['FORM_SPD_MAX'] - values['CRUISE_SPEED']:g} m/s: followers could not keep up "
+                         f"with their moving slots")
 
 
 def _named(message: str, names: Mapping[str, str]) -> str:

@@ -15,7 +15,7 @@ Per navigation state (:meth:`Pilot.step`):
 3. the leader in AUTO on a route: :meth:`Leader.look` marks what its sensor found on its chart
    (:attr:`Pilot.planning_chart`); a threat to the route asks the helm to re-plan
    (:meth:`Helm.request_replan`), the old route kept at half speed meanwhile; otherwise its pace
-   (:meth:`Leader.cruise_speed_mps`);
+   (:meth:`Leader.cruise_speed_mps`) and the formation's shape (:meth:`Leader.update_shape`);
 4. a follower's lost-leader failsafe (:mod:`autopilot.formation.lost_leader`), first: the
    leader's state older than ``FS_LDR_TIMEOUT`` (vessel clock) in FOLLOW takes
    ``FS_LDR_ACTION`` (HOLD and RTL through the helm's modes); heard again, back to FOLLOW;
@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 from autopilot.navigation.chart import Chart
 from autopilot.formation.follower import Follower
-from autopilot.formation.slots import formation_slots_fwd_stbd_m
+from autopilot.formation.slots import column_slots_fwd_stbd_m, formation_slots_fwd_stbd_m
 from autopilot.formation.events import FormationEvent
 from autopilot.navigation.helm import Helm, HelmEvent, HelmOutput
 from autopilot.state import NavState, SectorScan
@@ -83,16 +83,18 @@ class Pilot:
                    peers: PeerTable | None = None) -> "Pilot":
         """The pilot of vessel ``sysid`` of the scenario (a follower or the leader)."""
         slots = formation_slots_fwd_stbd_m(scenario.formation, [v.sysid for v in scenario.followers])
+        column = column_slots_fwd_stbd_m(slots, spacing_m=scenario.formation.spacing_m)
         leader_sysid = scenario.leader.sysid
         lookout = Lookout(chart=scenario.chart, range_m=scenario.sensing.range_m, peer_mask_m=params["PEER_MASK_M"])
         follower = leader = None
         if sysid == leader_sysid:
             leader = Leader(chart=scenario.chart, slots_fwd_stbd_m=slots, tolerance_m=scenario.formation.tolerance_m,
-                            params=params, safety_distance_m=scenario.mission.safety_distance_m)
+                            params=params, safety_distance_m=scenario.mission.safety_distance_m,
+                            column_slots_fwd_stbd_m=column)
         else:
             follower = Follower(sysid=sysid, leader_sysid=leader_sysid,
                                 listens_to=tuple(scenario.formation.listens_to.get(sysid, (leader_sysid,))),
-                                slots_fwd_stbd_m=slots, params=params)
+                                slots_fwd_stbd_m=slots, column_slots_fwd_stbd_m=column, params=params)
         return cls(sysid=sysid, helm=helm, lookout=lookout, peers=peers if peers is not None else PeerTable(),
                    follower=follower, leader=leader)
 
@@ -113,11 +115,11 @@ class Pilot:
         leader (:func:`autopilot.formation.lookout.expected_in_slots_xy_m`): the leader knows
         itself; a follower uses its estimate of the leader (along its route when stale)."""
         if self.leader is not None:
-            slots, leader_sysid = self.leader.slots_fwd_stbd_m, self.sysid
+            slots, leader_sysid = self.leader.shaped_slots_fwd_stbd_m(), self.sysid
             leader_xy, course = nav.xy_m, nav.course_rad
         else:
             follower = self.follower
-            slots, leader_sysid = follower.slots_fwd_stbd_m, follower.leader_sysid
+            slots, leader_sysid = follower.shaped_slots_fwd_stbd_m(nav.time_s), follower.leader_sysid
             fresh = {s: e.state for s, e in estimates.items() if e.valid}
             leader = follower.leader_estimate(nav.time_s, fresh)
             if leader is None:
@@ -178,6 +180,8 @@ class Pilot:
                     events += [FormationStatus(m) for m in marks]
                     if any(m.threat for m in marks):
                         self.helm.request_replan(safety_distance_m=self.leader.replan_safety_distance_m(nav.xy_m))
+                events += [FormationStatus(e) for e in self.leader.update_shape(
+                    nav=nav, route_xy_m=self.helm.route_xy_m, segment_index=self.helm.segment_index)]
                 cruise = self.leader.cruise_speed_mps(nav=nav, peers=self.peers)
                 if self.helm.planning:
                     cruise = min(cruise, REPLAN_SPEED_FRACTION * params["CRUISE_SPEED"])

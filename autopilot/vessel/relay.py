@@ -4,7 +4,8 @@ the leader's radio range still gets the leader's state and route from the vessel
 
 **What a follower relays** (:meth:`Relay.heard`, frames heard directly): the leader's
 GLOBAL_POSITION_INT (at most one per origin every ``state_period_s``), its route announcements
-(NAMED_VALUE_INT ``ROUTE``), its route transfer messages to another follower (the mission
+(NAMED_VALUE_INT ``ROUTE``), its formation shape (NAMED_VALUE_FLOAT ``FORM_SCL`` and ``FORM_COL``,
+:mod:`autopilot.vessel.shape_link`), its route transfer messages to another follower (the mission
 protocol's), and a follower's mission-protocol messages to the leader. Never its own frames,
 never a frame addressed to itself (nobody else needs it); the leader relays nothing. Each is
 sent as a TUNNEL to the fleet (:mod:`autopilot.mavlink.tunnel`: the frame's bytes as received,
@@ -45,6 +46,7 @@ from autopilot.mavlink.tunnel import (MAX_RELAYED_FRAME_BYTES, RELAY_SEQ_MODULUS
                                       decode_relayed_frame, is_relay_tunnel, relay_tunnel, relayed_frame_of)
 from autopilot.scenario import Scenario
 from autopilot.vessel.output import CoreOutput, Link, To
+from autopilot.vessel.shape_link import SHAPE_NAMES
 
 if TYPE_CHECKING:
     from autopilot.vessel.params import Params
@@ -239,13 +241,15 @@ class Relay:
 
     # -- policy ----------------------------------------------------------------------------------
     def _kind(self, msg: mavlink.MAVLink_message, src: int) -> str | None:
-        """"state", "route" or None (not the leader's traffic: never relayed)."""
+        """"state", "route", "shape" or None (not the leader's traffic: never relayed)."""
         mtype = msg.get_type()
         if src == self.leader:
             if mtype == "GLOBAL_POSITION_INT":
                 return "state"
             if mtype in PROTOCOL_MESSAGES or mtype == "NAMED_VALUE_INT" and msg.name == ROUTE_VERSION_NAME:
                 return "route"
+            if mtype == "NAMED_VALUE_FLOAT" and msg.name in SHAPE_NAMES:
+                return "shape"
             return None
         if src in self.fleet and mtype in PROTOCOL_MESSAGES and msg.target_system == self.leader:
             return "route"
