@@ -12,8 +12,9 @@ relative to the leader: ``T_scale = (1 - s_min) max_i |v_i| / v_max`` and
 
 **What fits** (:func:`required_morph_s`): at each station ``sigma`` of the route
 (:func:`autopilot.formation.channel.route_stations`, every ~20 m or a chart cell), ``q_req(sigma)``
-is the least ``q`` (on a grid of 0.01 in scale and 0.02 in column) whose shape fits with the
-leader there: every shaped slot ``(f, s)`` has its lateral offset within the free width on its
+is the least ``q`` whose shape fits with the leader there, among the scaled Vs (a grid of 0.01
+in scale) and the column (the blends between them are the way from one to the other, not
+targets: when even ``s_min`` does not fit, the formation becomes the column): every shaped slot ``(f, s)`` has its lateral offset within the free width on its
 side at its own station ``sigma + f``, ``|s| <= width(sigma + f) - FORM_LAND_SAFE``
 (:func:`autopilot.formation.channel.free_widths_m`), and its rigid position about the leader
 (route point and route course at ``sigma``) at least ``FORM_LAND_SAFE`` from land and from the
@@ -54,9 +55,8 @@ Point = tuple[float, float]
 STATION_SPACING_M = 20.0
 #: The longest step q takes at once, s (the navigation states come every 0.1-0.2 s).
 MAX_STEP_S = 1.0
-#: The grid of shapes tried for q_req: steps of scale and of column.
+#: The grid of shapes tried for q_req: steps of scale (then the column).
 SCALE_GRID_STEP = 0.01
-COLUMN_GRID_STEP = 0.02
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -132,8 +132,9 @@ class ShapePath:
         """(scale, column) at morph times ``q_s`` (clipped to [0, q_max])."""
         q = np.clip(np.asarray(q_s, dtype=float), 0.0, self.q_max_s)
         ts, tc = self.t_scale_s, self.t_column_s
-        scale = 1.0 - (1.0 - self.scale_min) * (np.minimum(q, ts) / ts if ts > 0.0 else np.ones_like(q))
-        column = np.clip((q - ts) / tc, 0.0, 1.0) if tc > 0.0 else (q >= ts).astype(float) * (self.q_max_s > 0.0)
+        end = q >= self.q_max_s - 1e-9  # (exactly the column there, whatever the rounding)
+        scale = np.where(q >= ts - 1e-9, self.scale_min, 1.0 - (1.0 - self.scale_min) * q / max(ts, 1e-12))
+        column = np.where(end & (self.q_max_s > 0.0), 1.0, np.clip((q - ts) / max(tc, 1e-12), 0.0, 1.0))
         return scale, column
 
     def shape(self, q_s: float, *, q_before_s: float | None = None, dt_s: float = 0.0) -> FormationShape:
@@ -146,11 +147,11 @@ class ShapePath:
                               column_rate_per_s=(column - column0) / dt_s)
 
     def q_grid_s(self) -> np.ndarray:
-        """The morph times tried for q_req: 0.01 steps of scale, then 0.02 steps of column."""
+        """The morph times tried for q_req: the scaled Vs in 0.01 steps of scale, then the column
+        (the blends between are the way there, never a target: the issue's "a change of shape to
+        a column" when even s_min does not fit)."""
         n_scale = max(1, int(math.ceil((1.0 - self.scale_min) / SCALE_GRID_STEP)))
-        n_column = max(1, int(math.ceil(1.0 / COLUMN_GRID_STEP)))
-        return np.unique(np.concatenate((np.linspace(0.0, self.t_scale_s, n_scale + 1),
-                                         np.linspace(self.t_scale_s, self.q_max_s, n_column + 1))))
+        return np.unique(np.append(np.linspace(0.0, self.t_scale_s, n_scale + 1), self.q_max_s))
 
 
 def required_morph_s(*, path: ShapePath, chart: Chart, stations: RouteStations, land_safe_m: float,
@@ -215,26 +216,31 @@ def arc_length_m(route_xy_m: Sequence[Point], xy_m: Point, segment_index: int) -
     return float(lengths[:k].sum() + u * lengths[k])
 
 
-def _crosses_tenth(before: float, after: float) -> bool:
-    """Whether the scale, going from ``before`` to ``after``, reaches a multiple of 0.1 below 1
-    that it was not on already."""
+def _tenth_crossed(before: float, after: float) -> float | None:
+    """The multiple of 0.1 below 1 that the scale, going from ``before`` to ``after``, reached
+    last (None if none it was not on already)."""
     lo, hi = sorted((before * 10.0, after * 10.0))
-    tenths = range(max(1, math.ceil(lo - 1e-6)), min(9, math.floor(hi + 1e-6)) + 1)
-    return any(abs(before * 10.0 - k) > 1e-6 for k in tenths)
+    tenths = [k for k in range(max(1, math.ceil(lo - 1e-6)), min(9, math.floor(hi + 1e-6)) + 1)
+              if abs(before * 10.0 - k) > 1e-6]
+    if not tenths:
+        return None
+    return (min(tenths) if after < before else max(tenths)) / 10.0
 
 
 def shape_events(before: FormationShape, after: FormationShape, *, t_s: float,
                  scale_min: float) -> tuple[FormationShapeChanged, ...]:
-    """The event of a change of the commanded shape (see the module's docstring), if any."""
-    event = (FormationShapeChanged(t_s=t_s, scale=after.scale, column=after.column),)
+    """The event of a change of the commanded shape (see the module's docstring), if any: a
+    tenth crossed is announced as that tenth (``FORM scale=0.60``, whatever the step's rounding),
+    ``s_min`` reached and the column left with the scale."""
     if after.column >= 1.0:
-        return event if before.column < 1.0 else ()
-    whole = after.column <= 0.0 and after.scale >= 1.0
-    if whole:
-        return () if before.column <= 0.0 and before.scale >= 1.0 else event
-    if before.column >= 1.0 or _crosses_tenth(before.scale, after.scale):
-        return event
-    return event if after.scale <= scale_min < before.scale else ()
+        return () if before.column >= 1.0 else (FormationShapeChanged(t_s=t_s, scale=after.scale, column=1.0),)
+    if after.column <= 0.0 and after.scale >= 1.0:
+        whole = before.column <= 0.0 and before.scale >= 1.0
+        return () if whole else (FormationShapeChanged(t_s=t_s, scale=1.0, column=0.0),)
+    tenth = _tenth_crossed(before.scale, after.scale)
+    if before.column >= 1.0 or (after.scale <= scale_min < before.scale and tenth != after.scale):
+        return (FormationShapeChanged(t_s=t_s, scale=after.scale, column=after.column),)
+    return () if tenth is None else (FormationShapeChanged(t_s=t_s, scale=tenth, column=after.column),)
 
 
 @dataclass(kw_only=True)
