@@ -315,3 +315,21 @@ def test_consensus_with_the_slots_rate_fed_forward_keeps_the_changing_shape():
     into the column and back; without, they lag by about |eta'| / k = 1 m/s / 0.008 1/s."""
     assert fly_consensus(feed_forward=True) < 1.0
     assert fly_consensus(feed_forward=False) > 50.0
+
+
+def test_the_peer_repulsion_shrinks_with_the_formation():
+    """At scale 0.5 the slots are 100 m apart instead of 200: the repulsion's influence and pole
+    (150 m and 60 m by default) are halved, so it does not push the vessels out of the shape."""
+    from autopilot.formation.follower import Follower
+    from autopilot.formation.slots import least_slot_separation_m
+    from autopilot.vessel.params import Params
+
+    assert least_slot_separation_m(V.values()) == pytest.approx(200.0)
+    assert least_slot_separation_m(COLUMN.values()) == pytest.approx(200.0)
+    follower = Follower(sysid=2, leader_sysid=1, listens_to=(1,), slots_fwd_stbd_m=V, column_slots_fwd_stbd_m=COLUMN,
+                        params=Params())
+    assert follower._peer_under(OPEN_WATER) is follower._peer
+    half = follower._peer_under(FormationShape(scale=0.5))
+    assert (half.influence_m, half.safety_distance_m) == pytest.approx((75.0, 30.0))
+    column = follower._peer_under(FormationShape(scale=0.5, column=1.0))
+    assert column.influence_m == pytest.approx(75.0)

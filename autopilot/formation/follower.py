@@ -25,7 +25,11 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
    goal and ``v_L + eta_i'`` as the goal's velocity, over what the lookout shows: while it
    avoids, its command replaces the consensus one.
 6. **Peers** (:func:`autopilot.formation.apf.peer_repulsion`): the fresh peers, dead-reckoned to
-   ``t``, closer than ``PEER_SAFE_DIST`` push it away; the sum is bounded by ``FORM_SPD_MAX``.
+   ``t``, closer than ``PEER_REP_DIST`` push it away (pole at ``PEER_SAFE_DIST``); the sum is
+   bounded by ``FORM_SPD_MAX``. Under a shape that brings the slots closer than the V does
+   (scaled, or on its way to the column) both distances shrink in the ratio of the least slot
+   separation to the V's (:func:`autopilot.formation.slots.least_slot_separation_m`), so the
+   repulsion keeps the vessels apart without pushing them out of the formation it commands.
 7. **Set-point**: the velocity as course (over ground) and speed for the helm's controllers
    (:func:`autopilot.formation.consensus.velocity_to_setpoints`).
 
@@ -38,7 +42,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -50,8 +54,8 @@ from autopilot.formation.consensus import (
 )
 from autopilot.formation.events import FormationChoice, FormationEvent, FormationSource
 from autopilot.formation.shape_track import ShapeTrack
-from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, shaped_slot_fwd_stbd_m,
-                                       shaped_slot_velocity_xy_mps, slot_offset_xy_m)
+from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, least_slot_separation_m,
+                                       shaped_slot_fwd_stbd_m, shaped_slot_velocity_xy_mps, slot_offset_xy_m)
 from autopilot.geo import wrap_pi
 from autopilot.state import NavState
 from autopilot.formation.lookout import Obstacles
@@ -60,6 +64,8 @@ from autopilot.scenario import ParamValues
 from autopilot.formation.peers import PeerState, PeerTable
 
 Point = tuple[float, float]
+#: The peer repulsion's distances shrink with the shape at most to this fraction (FORM_SCL_MIN >= 0.2).
+MIN_PEER_RATIO = 0.1
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -226,13 +232,23 @@ class Follower:
 
         if fresh:
             velocity = velocity + peer_repulsion(own, [p.predicted_xy_m(now) for p in fresh.values()],
-                                                 params=self._peer)
+                                                 params=self._peer_under(shape))
         velocity = saturate_velocity_mps(velocity, gains.max_speed_mps)
         course, speed = velocity_to_setpoints(velocity, fallback_course_rad=nav.course_rad,
                                               still_below_mps=gains.still_below_mps)
         return FollowOutput(setpoint=Setpoint(course_rad=course, speed_mps=speed), velocity_xy_mps=velocity,
                             slot_error_m=float(np.hypot(*(own - goal))), source=choice.source,
                             avoiding=command is not None, events=events)
+
+    def _peer_under(self, shape: FormationShape) -> PeerRepulsionParams:
+        """The peer repulsion under ``shape`` (step 6 of the module's list)."""
+        if shape.scale >= 1.0 and shape.column <= 0.0:
+            return self._peer
+        ratio = min(1.0, least_slot_separation_m(self.shaped_slot_fwd_stbd_m(s, shape) for s in self.slots_fwd_stbd_m)
+                    / least_slot_separation_m(self.slots_fwd_stbd_m.values()))
+        ratio = max(ratio, MIN_PEER_RATIO)
+        return replace(self._peer, influence_m=ratio * self._peer.influence_m,
+                       safety_distance_m=ratio * self._peer.safety_distance_m)
 
     def _announce(self, choice: FormationChoice) -> tuple[FormationEvent, ...]:
         """The law in use, once per change of its reason."""

@@ -152,3 +152,11 @@ def shaped_slot_velocity_xy_mps(v_slot_fwd_stbd_m: tuple[float, float], column_s
         + s * dc * (column_slot_fwd_stbd_m[1] - v_slot_fwd_stbd_m[1])
     return (slot_velocity_xy_mps(slot, leader_course_rad, leader_turn_rate_radps)
             + slot_offset_xy_m((rate_fwd, rate_stbd), leader_course_rad))
+
+
+def least_slot_separation_m(slots_fwd_stbd_m: Iterable[tuple[float, float]]) -> float:
+    """The least distance between two of the slots or a slot and the leader (at (0, 0)), m
+    (inf for none): how close the formation itself puts two hulls."""
+    pts = np.vstack(([(0.0, 0.0)], np.asarray(list(slots_fwd_stbd_m), dtype=float).reshape(-1, 2)))
+    gaps = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    return float(gaps[np.triu_indices(len(pts), k=1)].min(initial=np.inf))
