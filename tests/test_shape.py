@@ -83,6 +83,8 @@ def test_widths_of_an_eastbound_route_and_a_found_obstacle_as_a_disc():
     assert stbd_m[0] == 400.0  # the disc is not abeam of the start
     assert clearance_m(chart, [(500.0, -100.0)], discs_xy_m=[(500.0, -200.0)], discs_radius_m=[50.0]) \
         == pytest.approx([50.0])
+    land_chart = channel_chart(300.0, cell_m=10.0)  # the bank at x = 300 m: within sqrt(2) cells, never beyond
+    assert 100.0 - math.sqrt(2.0) * 10.0 - 1e-9 <= clearance_m(land_chart, [(200.0, 500.0)])[0] <= 100.0
     assert clearance_m(chart, [(-2100.0, 0.0)]) == pytest.approx([0.0])  # off the chart: aground
 
 
@@ -114,7 +116,7 @@ def test_q_req_scales_the_v_to_the_channel(half_m):
     q = required_morph_s(path=p, chart=chart, stations=stations, land_safe_m=60.0)
     scale, column = p.scale_column(q[len(q) // 2])
     assert column == 0.0
-    assert 200.0 * scale == pytest.approx(min(200.0, half_m - 60.0), abs=10.0 + 2.0)
+    assert 200.0 * scale == pytest.approx(min(200.0, half_m - 60.0), abs=math.sqrt(2.0) * 10.0 + 2.0)
     assert 200.0 * scale <= half_m - 60.0 + 1e-9
 
 
@@ -333,3 +335,33 @@ def test_the_peer_repulsion_shrinks_with_the_formation():
     assert (half.influence_m, half.safety_distance_m) == pytest.approx((75.0, 30.0))
     column = follower._peer_under(FormationShape(scale=0.5, column=1.0))
     assert column.influence_m == pytest.approx(75.0)
+
+
+@settings(max_examples=8, deadline=None)
+@given(halves_m=st.lists(st.sampled_from([90.0, 130.0, 180.0, 250.0, 320.0, 700.0]), min_size=6, max_size=6),
+       lookahead_s=st.sampled_from([0.0, 60.0]))
+def test_on_random_straits_every_commanded_slot_keeps_form_land_safe_from_land(halves_m, lookahead_s):
+    """A strait of six 1.5-km sections of random half-widths after 3 km of open water: wherever
+    the schedule has had time to reach the shape needed there (q >= q_req) and commands a scaled
+    V or the column, every slot about the leader is at least FORM_LAND_SAFE from the land's
+    squares (the chart's exact clearance, not the schedule's distance field)."""
+    def half(y_m):
+        k = np.clip(((y_m - 3000.0) // 1500.0).astype(int), -1, 5)
+        return np.where(k < 0, 700.0, np.asarray(halves_m)[np.maximum(k, 0)])
+
+    chart = channel_chart(half, length_m=13000.0)
+    params = ShapeParams(lookahead_s=lookahead_s)
+    schedule = ShapeSchedule(chart=chart, v_slots_fwd_stbd_m=V, column_slots_fwd_stbd_m=COLUMN, params=params)
+    route = [(0.0, 0.0), (0.0, 12000.0)]
+    checked = 0
+    for k in range(int(12000.0 / SPEED_MPS)):
+        sigma = SPEED_MPS * k
+        schedule.step(time_s=float(k), xy_m=(0.0, sigma), route_xy_m=route, segment_index=0, speed_mps=SPEED_MPS)
+        i = int(np.searchsorted(schedule._stations.sigma_m, sigma))
+        shape = schedule.shape
+        if schedule.q_s + 1e-9 < schedule._q_req_s[max(i - 1, 0):i + 1].max() or 0.0 < shape.column < 1.0:
+            continue
+        slots = np.array([slot_offset_xy_m(shaped_slot_fwd_stbd_m(V[s], COLUMN[s], shape), 0.0) for s in FOLLOWERS])
+        assert chart.clearance_m(slots + (0.0, sigma)).min() >= params.land_safe_m - 1e-6, (sigma, shape)
+        checked += 1
+    assert checked > 300

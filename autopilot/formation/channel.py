@@ -7,10 +7,10 @@ station, measured along the route's normal. The leader's shape schedule
   along the route polyline, each with the course of its leg (radians clockwise from north).
 - **Clearance** (:func:`clearance_m`): the distance from a point to the nearest land's edge,
   from the chart's distance field (:attr:`autopilot.navigation.chart.Chart.distance_to_land_m`,
-  the distance between the centres of the point's cell and of the nearest land cell) less one
-  cell: the point may lie half a cell off its cell's centre toward the land, whose edge is half
-  a cell short of its centre, so along a coast on the grid's axes it never overstates; 0 on
-  land and off the chart (a hull off the chart is aground as far as the ground truth is
+  the distance between the centres of the point's cell and of the nearest land cell) less
+  ``sqrt(2)`` cells: the point lies within half a diagonal of its cell's centre, and the land
+  cell's square within half a diagonal of its own, so it never overstates (and understates by
+  at most ``sqrt(2)`` cells, more than the grid's own error); 0 on land and off the chart (a hull off the chart is aground as far as the ground truth is
   concerned); found obstacles count as land discs, ``|p - c| - r``.
 - **Free widths** (:func:`free_widths_m`): from each station along the normal, starboard unit
   ``(cos chi, -sin chi)`` and port the opposite, sampled every half cell ``h`` up to
@@ -83,7 +83,7 @@ def clearance_m(chart: Chart, points_xy_m: ArrayLike, *, discs_xy_m: ArrayLike =
     flat = pts.reshape(-1, 2)
     iy, ix, on = _cells(chart, flat)
     out = np.zeros(len(flat))
-    out[on] = np.maximum(chart.distance_to_land_m[iy, ix] - chart.cell_m, 0.0)
+    out[on] = np.maximum(chart.distance_to_land_m[iy, ix] - math.sqrt(2.0) * chart.cell_m, 0.0)
     centres = np.asarray(discs_xy_m, dtype=float).reshape(-1, 2)
     radii = np.ravel(np.asarray(discs_radius_m, dtype=float))
     if len(centres) != len(radii):
