@@ -15,14 +15,21 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
    vessels it ``listens_to``; the leader alone; the leader dead-reckoned along its route; or
    nothing (hold). Every change is announced once (its :class:`autopilot.formation.events.FormationChoice`).
 3. **The slot** eta_i (:func:`autopilot.formation.slots.slot_offset_xy_m`) rotated with the leader's
-   course, and its rate eta_i' (:func:`autopilot.formation.slots.slot_velocity_xy_mps`).
+   course, under the shape the leader commands (:attr:`Follower.shape_track`, issue 13:
+   :func:`autopilot.formation.slots.shaped_slot_fwd_stbd_m`; its neighbours' slots too), and its rate
+   eta_i' (:func:`autopilot.formation.slots.shaped_slot_velocity_xy_mps`: the turn's swing plus the
+   shape's own change).
 4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
    ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
 5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.avoidance.step_avoidance`) with the slot as
    goal and ``v_L + eta_i'`` as the goal's velocity, over what the lookout shows: while it
    avoids, its command replaces the consensus one.
 6. **Peers** (:func:`autopilot.formation.apf.peer_repulsion`): the fresh peers, dead-reckoned to
-   ``t``, closer than ``PEER_SAFE_DIST`` push it away; the sum is bounded by ``FORM_SPD_MAX``.
+   ``t``, closer than ``PEER_REP_DIST`` push it away (pole at ``PEER_SAFE_DIST``); the sum is
+   bounded by ``FORM_SPD_MAX``. Under a shape that brings the slots closer than the V does
+   (scaled, or on its way to the column) both distances shrink in the ratio of the least slot
+   separation to the V's (:func:`autopilot.formation.slots.least_slot_separation_m`), so the
+   repulsion keeps the vessels apart without pushing them out of the formation it commands.
 7. **Set-point**: the velocity as course (over ground) and speed for the helm's controllers
    (:func:`autopilot.formation.consensus.velocity_to_setpoints`).
 
@@ -35,7 +42,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -46,7 +53,9 @@ from autopilot.formation.consensus import (
     propagate_along_route, saturate_velocity_mps, slot_tracking_velocity_mps, velocity_to_setpoints,
 )
 from autopilot.formation.events import FormationChoice, FormationEvent, FormationSource
-from autopilot.formation.slots import slot_offset_xy_m, slot_velocity_xy_mps
+from autopilot.formation.shape_track import ShapeTrack
+from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, least_slot_separation_m,
+                                       shaped_slot_fwd_stbd_m, shaped_slot_velocity_xy_mps, slot_offset_xy_m)
 from autopilot.geo import wrap_pi
 from autopilot.state import NavState
 from autopilot.formation.lookout import Obstacles
@@ -55,6 +64,8 @@ from autopilot.scenario import ParamValues
 from autopilot.formation.peers import PeerState, PeerTable
 
 Point = tuple[float, float]
+#: The peer repulsion's distances shrink with the shape at most to this fraction (FORM_SCL_MIN >= 0.2).
+MIN_PEER_RATIO = 0.1
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -99,6 +110,10 @@ class Follower:
     #: the leader's route as it last sent it (local metres), for dead reckoning
     leader_route_xy_m: tuple[Point, ...] = ()
     avoidance: AvoidanceState = field(default_factory=AvoidanceState)
+    #: every follower's slot in the column (line ahead; None: at the V's first rank's distance)
+    column_slots_fwd_stbd_m: Mapping[int, tuple[float, float]] | None = None
+    #: the shape the leader commands, as heard (FORM_SCL / FORM_COL)
+    shape_track: ShapeTrack = field(default_factory=ShapeTrack)
     _gains: FormationGains = field(init=False)
     _apf: ApfParams = field(init=False)
     _peer: PeerRepulsionParams = field(init=False)
@@ -109,7 +124,19 @@ class Follower:
     def __post_init__(self) -> None:
         if self.sysid not in self.slots_fwd_stbd_m:
             raise ValueError(f"follower {self.sysid} has no slot")
+        if self.column_slots_fwd_stbd_m is None:
+            spacing = min(math.hypot(*v) for v in self.slots_fwd_stbd_m.values())
+            self.column_slots_fwd_stbd_m = column_slots_fwd_stbd_m(self.slots_fwd_stbd_m, spacing_m=spacing)
         self.set_params(self.params)
+
+    def shaped_slot_fwd_stbd_m(self, sysid: int, shape: FormationShape) -> tuple[float, float]:
+        """Follower ``sysid``'s slot under ``shape`` (leader frame, m)."""
+        return shaped_slot_fwd_stbd_m(self.slots_fwd_stbd_m[sysid], self.column_slots_fwd_stbd_m[sysid], shape)
+
+    def shaped_slots_fwd_stbd_m(self, now_s: float) -> dict[int, tuple[float, float]]:
+        """Every follower's slot under the shape commanded at ``now_s`` (leader frame, m)."""
+        shape = self.shape_track.at(now_s)
+        return {s: self.shaped_slot_fwd_stbd_m(s, shape) for s in self.slots_fwd_stbd_m}
 
     def set_params(self, params: ParamValues) -> None:
         """Put new parameter values in force (they are valid: :class:`autopilot.vessel.params.Params` checked them)."""
@@ -172,16 +199,18 @@ class Follower:
                                 avoiding=False, events=events)
 
         own = np.array(nav.xy_m)
-        slot = self.slots_fwd_stbd_m[self.sysid]
-        eta = slot_offset_xy_m(slot, leader.course_rad)
-        eta_rate = slot_velocity_xy_mps(slot, leader.course_rad, leader.turn_rate_radps)
+        shape = self.shape_track.at(now)
+        eta = slot_offset_xy_m(self.shaped_slot_fwd_stbd_m(self.sysid, shape), leader.course_rad)
+        eta_rate = shaped_slot_velocity_xy_mps(self.slots_fwd_stbd_m[self.sysid],
+                                               self.column_slots_fwd_stbd_m[self.sysid], shape, leader.course_rad,
+                                               leader.turn_rate_radps)
         goal = leader.xy_m + eta
         gains = self._gains
         if choice.source == FormationSource.CONSENSUS:
             neighbours_xy = [leader.xy_m if j == self.leader_sysid else fresh[j].predicted_xy_m(now)
                              for j in choice.neighbours]
             neighbours_eta = [np.zeros(2) if j == self.leader_sysid
-                              else slot_offset_xy_m(self.slots_fwd_stbd_m[j], leader.course_rad)
+                              else slot_offset_xy_m(self.shaped_slot_fwd_stbd_m(j, shape), leader.course_rad)
                               for j in choice.neighbours]
             velocity = consensus_velocity_mps(
                 own_xy_m=own, own_slot_xy_m=eta, neighbours_xy_m=neighbours_xy, neighbours_slot_xy_m=neighbours_eta,
@@ -203,13 +232,23 @@ class Follower:
 
         if fresh:
             velocity = velocity + peer_repulsion(own, [p.predicted_xy_m(now) for p in fresh.values()],
-                                                 params=self._peer)
+                                                 params=self._peer_under(shape))
         velocity = saturate_velocity_mps(velocity, gains.max_speed_mps)
         course, speed = velocity_to_setpoints(velocity, fallback_course_rad=nav.course_rad,
                                               still_below_mps=gains.still_below_mps)
         return FollowOutput(setpoint=Setpoint(course_rad=course, speed_mps=speed), velocity_xy_mps=velocity,
                             slot_error_m=float(np.hypot(*(own - goal))), source=choice.source,
                             avoiding=command is not None, events=events)
+
+    def _peer_under(self, shape: FormationShape) -> PeerRepulsionParams:
+        """The peer repulsion under ``shape`` (step 6 of the module's list)."""
+        if shape.scale >= 1.0 and shape.column <= 0.0:
+            return self._peer
+        ratio = min(1.0, least_slot_separation_m(self.shaped_slot_fwd_stbd_m(s, shape) for s in self.slots_fwd_stbd_m)
+                    / least_slot_separation_m(self.slots_fwd_stbd_m.values()))
+        ratio = max(ratio, MIN_PEER_RATIO)
+        return replace(self._peer, influence_m=ratio * self._peer.influence_m,
+                       safety_distance_m=ratio * self._peer.safety_distance_m)
 
     def _announce(self, choice: FormationChoice) -> tuple[FormationEvent, ...]:
         """The law in use, once per change of its reason."""
