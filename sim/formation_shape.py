@@ -19,11 +19,9 @@ import dataclasses
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.mavlink.telemetry import FORM_COLUMN_NAME, FORM_SCALE_NAME
 from sim.world import World
 
-#: NAMED_VALUE_FLOAT names of the leader's shape command (scale, column blend)
-FORM_SCALE_NAME = "FORM_SCL"
-FORM_COLUMN_NAME = "FORM_COL"
 _FIELDS = {FORM_SCALE_NAME: "scale", FORM_COLUMN_NAME: "column"}
 
 

@@ -24,7 +24,8 @@ from autopilot.mavlink.telemetry import named_value_float
 from autopilot.navigation.chart import Chart
 from autopilot.scenario import load_scenario
 from autopilot.vessel.output import CoreOutput, Link, To, Transmit
-from sim.formation_shape import FORM_COLUMN_NAME, FORM_SCALE_NAME, overhear_shape
+from autopilot.mavlink.telemetry import FORM_COLUMN_NAME, FORM_SCALE_NAME
+from sim.formation_shape import overhear_shape
 from sim.world import TRAJECTORY_COLUMNS, TrajectoryWriter, World
 
 CELL_M = 10.0

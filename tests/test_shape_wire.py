@@ -19,7 +19,7 @@ from autopilot.scenario import load_scenario
 from autopilot.state import NavState
 from autopilot.vessel.core import CoreOutput, Link, To, VesselCore
 from autopilot.vessel.persist import MemoryStore
-from autopilot.vessel.shape_link import FORM_COLUMN_NAME, FORM_SCALE_NAME
+from autopilot.mavlink.telemetry import FORM_COLUMN_NAME, FORM_SCALE_NAME
 from vessel_harness import ORIGIN, write_chart_scenario
 
 SIM_ADDR = ("127.0.0.1", 14560)

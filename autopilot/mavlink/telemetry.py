@@ -77,6 +77,14 @@ def statustext_chunks(severity: int, text: str, *, chunk_id: int) -> list[mavlin
 SLOT_ERROR_NAME = "SLOT_ERR"
 
 
+#: NAMED_VALUE_FLOAT names of the leader's command of the formation's shape (issue 13): its scale,
+#: in (0, 1], and its blend from the V to the column, in [0, 1]; the followers and the simulator's
+#: ground truth read the same two.
+FORM_SCALE_NAME = "FORM_SCL"
+FORM_COLUMN_NAME = "FORM_COL"
+SHAPE_NAMES = frozenset({FORM_SCALE_NAME, FORM_COLUMN_NAME})
+
+
 def named_value_float(*, name: str, value: float, time_s: float) -> mavlink.MAVLink_message:
     """NAMED_VALUE_FLOAT ``name`` (at most 10 characters) = ``value``, stamped ``time_boot_ms``."""
     return mavlink.MAVLink_named_value_float_message(time_boot_ms(time_s), name.encode("ascii"), float(value))

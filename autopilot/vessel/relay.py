@@ -41,12 +41,12 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.mission_server import PROTOCOL_MESSAGES
+from autopilot.mavlink.telemetry import SHAPE_NAMES
 from autopilot.mavlink.signing import SigningMAVLink, SigningSetup, apply_signing
 from autopilot.mavlink.tunnel import (MAX_RELAYED_FRAME_BYTES, RELAY_SEQ_MODULUS, RelayedFrame, RelayFormatError,
                                       decode_relayed_frame, is_relay_tunnel, relay_tunnel, relayed_frame_of)
 from autopilot.scenario import Scenario
 from autopilot.vessel.output import CoreOutput, Link, To
-from autopilot.vessel.shape_link import SHAPE_NAMES
 
 if TYPE_CHECKING:
     from autopilot.vessel.params import Params

@@ -23,16 +23,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.formation.shape_track import ShapeTrack
 from autopilot.mavlink import telemetry
+from autopilot.mavlink.telemetry import FORM_COLUMN_NAME, FORM_SCALE_NAME, SHAPE_NAMES
 from autopilot.vessel.output import CoreOutput, Link, To
 
 if TYPE_CHECKING:
     from autopilot.formation.follower import Follower
     from autopilot.vessel.core import VesselCore
 
-#: NAMED_VALUE_FLOAT names: the formation's scale, and its blend to the column.
-FORM_SCALE_NAME = "FORM_SCL"
-FORM_COLUMN_NAME = "FORM_COL"
-SHAPE_NAMES = frozenset({FORM_SCALE_NAME, FORM_COLUMN_NAME})
 #: The leader sends the shape this often, s of its vessel clock.
 SHAPE_PERIOD_S = 1.0
 
