@@ -2,7 +2,7 @@
 
 - ``confined-strait.png`` (580 x 200 px at 20 m a pixel: 11.6 x 4 km, its lower-left corner at
   (-1000, -2000) m): open water, a funnel, a winding passage 460 m wide (a headland on its
-  south shore narrows it to 380 m), a neck 270 m wide and 800 m long, a funnel out and open
+  south shore narrows it to 370 m), a neck 280 m wide and 800 m long, a funnel out and open
   water again; the strait runs west to east along a centreline y = c(x).
 - ``harbour-entrance.png`` (300 x 480 px at 15 m a pixel: 4.5 x 7.2 km, its lower-left corner
   at (-2250, -5400) m): a coast to the north, a harbour basin 2 x 1.6 km closed to the sea by
@@ -40,8 +40,8 @@ STRAIT_HALF_WIDTHS_M = (
     (600.0, OPEN_HALF_M),    # open water at the start (the fleet starts at x = 0)
     (1200.0, 230.0),         # the funnel in; the passage: 460 m
     (4200.0, 230.0),
-    (4500.0, 135.0),         # the neck: 270 m
-    (5300.0, 135.0),
+    (4500.0, 140.0),         # the neck: 280 m
+    (5300.0, 140.0),
     (5700.0, OPEN_HALF_M),   # the funnel out; open water to the goal
 )
 #: the centreline's bends: (x m, offset m, sigma m) of Gaussian bumps y = a * exp(-((x - x0) / sigma)^2)
@@ -69,7 +69,8 @@ def _cosine_ramp(x: np.ndarray, table: tuple[tuple[float, float], ...]) -> np.nd
 
 def strait_centreline_y_m(x_m: np.ndarray) -> np.ndarray:
     """The strait's centreline y = c(x), m: straight (y = 0) in the open water, bent in the
-    passage (two opposite bends, radius about 800 m) and gently in the neck (about 6.7 km)."""
+    passage (two opposite bends: radius 750 m at the least, up to 24 deg off the axis) and gently
+    in the neck (radius 2.4 km at the least)."""
     x = np.asarray(x_m, dtype=float)
     return sum(a * np.exp(-(((x - x0) / s) ** 2)) for x0, a, s in STRAIT_BENDS)
 
