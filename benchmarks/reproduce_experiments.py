@@ -228,12 +228,13 @@ def results_markdown(*, results: dict[str, list[RunResult]], picture_dir: str) -
     return "\n".join(parts).rstrip() + "\n"
 
 
-def replace_between_markers(text: str, body: str) -> str:
-    """``text`` with what lies between BEGIN_MARKER and END_MARKER replaced by ``body``."""
-    begin, end = text.find(BEGIN_MARKER), text.find(END_MARKER)
+def replace_between_markers(text: str, body: str, *, begin_marker: str = BEGIN_MARKER,
+                            end_marker: str = END_MARKER) -> str:
+    """``text`` with what lies between ``begin_marker`` and ``end_marker`` replaced by ``body``."""
+    begin, end = text.find(begin_marker), text.find(end_marker)
     if begin < 0 or end < begin:
-        raise ValueError(f"the README has no {BEGIN_MARKER} ... {END_MARKER} pair")
-    return text[: begin + len(BEGIN_MARKER)] + "\n" + body + text[end:]
+        raise ValueError(f"the README has no {begin_marker} ... {end_marker} pair")
+    return text[: begin + len(begin_marker)] + "\n" + body + text[end:]
 
 
 # ------------------------------------------------------------------------------------------------
