@@ -27,10 +27,13 @@ V_WIDTH_M = 400.0
 LAND_SAFE_M = 60.0
 V_NEEDS_M = V_WIDTH_M + 2 * LAND_SAFE_M
 HALF_V_NEEDS_M = 0.5 * V_WIDTH_M + 2 * LAND_SAFE_M
+#: where the strait's neck lies along x (missions/confined-strait.toml), m
+NECK_X_M = (4500.0, 5300.0)
 
 
 def _charts_module():
-    spec = importlib.util.spec_from_file_location("make_confined_charts", MISSIONS / "charts" / "make_confined_charts.py")
+    path = MISSIONS / "charts" / "make_confined_charts.py"
+    spec = importlib.util.spec_from_file_location("make_confined_charts", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -53,7 +56,7 @@ def water_width_m(chart, xy_m, normal_xy) -> float:
     total = 0.0
     for sign in (1.0, -1.0):
         d = 0.0
-        while chart.contains(tuple(xy_m + sign * (d + 2.0) * n)) and not chart.is_land(tuple(xy_m + sign * (d + 2.0) * n)):
+        while chart.contains(ahead := tuple(xy_m + sign * (d + 2.0) * n)) and not chart.is_land(ahead):
             d += 2.0
         total += d
     return total
@@ -64,14 +67,16 @@ def strait_widths_m(scenario, charts, xs_m) -> np.ndarray:
     out = []
     for x in xs_m:
         y = float(charts.strait_centreline_y_m(np.array([x]))[0])
-        slope = float((charts.strait_centreline_y_m(np.array([x + 1.0])) - charts.strait_centreline_y_m(np.array([x - 1.0])))[0]) / 2.0
+        ahead, behind = charts.strait_centreline_y_m(np.array([x + 1.0, x - 1.0]))
+        slope = float(ahead - behind) / 2.0
         out.append(water_width_m(scenario.chart, np.array([x, y]), (-slope, 1.0)))
     return np.array(out)
 
 
 # ------------------------------------------------------------------------------------------------
 def test_the_charts_are_what_their_script_draws(charts):
-    for name, mask in (("confined-strait.png", charts.strait_land_mask()), ("harbour-entrance.png", charts.harbour_land_mask())):
+    drawn = {"confined-strait.png": charts.strait_land_mask(), "harbour-entrance.png": charts.harbour_land_mask()}
+    for name, mask in drawn.items():
         with Image.open(MISSIONS / "charts" / name) as im:
             png_land = np.asarray(im.convert("L")) <= 127
         np.testing.assert_array_equal(png_land, mask, err_msg=name)
@@ -110,34 +115,37 @@ def test_the_leaders_fms_route_exists_keeps_off_the_coast_and_the_mission_is_sho
     )
     assert route.min_clearance_m >= 100.0
     cruise_s = route.length_m / scenario.mission.cruise_speed_mps
-    assert cruise_s <= 1350.0  # the suite's budget: at most about 1500 s of simulation
+    assert cruise_s <= 1400.0  # the suite's budget: at most about 1500 s of simulation
     assert scenario.mission.time_limit_s >= 1.35 * cruise_s
 
 
 def test_the_strait_is_open_then_narrower_than_the_v_then_narrower_than_the_half_v_then_open(charts):
     s = load_scenario(MISSIONS / "confined-strait.toml")
-    assert s.chart.cell_m == 20.0 and s.chart.shape == (200, 580)
-    open_in = strait_widths_m(s, charts, np.arange(-400.0, 500.0, 100.0))
+    assert s.chart.cell_m == 20.0 and s.chart.shape == (200, 600)
+    open_in = strait_widths_m(s, charts, np.arange(-800.0, 500.0, 100.0))
     passage = strait_widths_m(s, charts, np.arange(1300.0, 4200.0, 50.0))
     neck = strait_widths_m(s, charts, np.arange(4550.0, 5300.0, 50.0))
     open_out = strait_widths_m(s, charts, np.arange(7000.0, 10000.0, 250.0))
     assert open_in.min() > 2 * V_NEEDS_M and open_out.min() > 2 * V_NEEDS_M
-    # the passage: narrower than the whole V needs, wider than the V at scale 0.5 needs; the
-    # headland narrows it by about 80 m
-    assert 430.0 <= np.median(passage) <= 480.0
-    assert 340.0 <= passage.min() <= 400.0 and passage.max() < V_NEEDS_M
-    assert passage.min() > HALF_V_NEEDS_M
+    # the passage: about as wide as the whole V needs on a straight reach (so its bends and its
+    # headland, which narrows it by about 80 m, need a scaled V), wider than the V at scale 0.5
+    # needs everywhere
+    assert 500.0 <= np.median(passage) <= V_NEEDS_M and passage.max() < V_NEEDS_M + 40.0
+    assert 420.0 <= passage.min() <= 460.0
+    assert passage.min() > HALF_V_NEEDS_M + 100.0
     # the neck: even the V at scale 0.5 does not fit, the column (its slots on the leader's
-    # track) does, FORM_LAND_SAFE either side
+    # track) does, FORM_LAND_SAFE either side; and it is straight (a rigid column cuts corners)
     assert 250.0 <= neck.min() and neck.max() <= 305.0 and neck.max() < HALF_V_NEEDS_M
     assert neck.min() > 2 * LAND_SAFE_M + 100.0
+    neck_xs = np.arange(*NECK_X_M, 10.0)
+    assert np.degrees(np.abs(np.arctan(np.gradient(charts.strait_centreline_y_m(neck_xs), neck_xs)))).max() < 5.0
     # the passage winds: its centreline heads more than 12.5 deg off the strait's axis each way
     xs = np.arange(1200.0, 4300.0, 10.0)
     heading_deg = np.degrees(np.arctan(np.gradient(charts.strait_centreline_y_m(xs), xs)))
     assert heading_deg.max() > 12.5 and heading_deg.min() < -12.5
     # no obstacle near the neck
     for o in s.obstacles:
-        assert not 4000.0 < o.xy_m[0] < 5800.0
+        assert not NECK_X_M[0] - 500.0 < o.xy_m[0] < NECK_X_M[1] + 500.0
 
 
 def test_the_harbour_entrance_is_narrower_than_the_half_v_and_the_basin_holds_the_goal(charts):
@@ -145,6 +153,11 @@ def test_the_harbour_entrance_is_narrower_than_the_half_v_and_the_basin_holds_th
     assert s.chart.cell_m == 15.0
     entrance_m = water_width_m(s.chart, np.array([0.0, charts.BREAKWATER_Y_M]), (1.0, 0.0))
     assert 285.0 <= entrance_m <= 315.0 and entrance_m < HALF_V_NEEDS_M
+    # the entrance is a channel between the jetties, 200 m long: as narrow at its seaward end
+    channel_m = [water_width_m(s.chart, np.array([0.0, charts.BREAKWATER_Y_M - d]), (1.0, 0.0))
+                 for d in (50.0, 100.0, 150.0)]
+    assert np.allclose(channel_m, entrance_m, atol=20.0)
+    assert water_width_m(s.chart, np.array([0.0, charts.BREAKWATER_Y_M - 300.0]), (1.0, 0.0)) > 2000.0
     # the breakwaters close the basin: along y = 0 the entrance is the only water
     xs = np.arange(-charts.BASIN_HALF_WIDTH_M, charts.BASIN_HALF_WIDTH_M, 5.0)
     water = [not s.chart.is_land((x, charts.BREAKWATER_Y_M)) for x in xs]

@@ -6,8 +6,9 @@
   water again; the strait runs west to east along a centreline y = c(x).
 - ``harbour-entrance.png`` (300 x 480 px at 15 m a pixel: 4.5 x 7.2 km, its lower-left corner
   at (-2250, -5400) m): a coast to the north, a harbour basin 2 x 1.6 km closed to the sea by
-  two breakwaters whose heads leave an entrance 300 m wide on the basin's axis x = 0, and a pier
-  in the basin's north-east corner.
+  two breakwaters that leave an entrance 300 m wide on the basin's axis x = 0, between two
+  jetties 200 m long (the entrance is a short channel), and a pier in the basin's north-east
+  corner.
 
 Deterministic: every shape is a fixed function of the position (Gaussian bends of the
 centreline, cosine ramps of the widths, a fixed sum of harmonics for the coasts), so the
@@ -29,8 +30,8 @@ from PIL import Image
 # The strait
 # ------------------------------------------------------------------------------------------------
 STRAIT_CELL_M = 20.0
-STRAIT_ORIGIN_XY_M = (-1000.0, -2000.0)
-STRAIT_SIZE_PX = (580, 200)  # (width, height)
+STRAIT_ORIGIN_XY_M = (-1400.0, -2000.0)
+STRAIT_SIZE_PX = (600, 200)  # (width, height)
 #: half-width of the open water either side of the centreline, m (the bays reach the chart's
 #: north and south edges, where a strip of coast is left)
 OPEN_HALF_M = 1850.0
@@ -38,14 +39,14 @@ OPEN_HALF_M = 1850.0
 #: between two entries the half-width follows a cosine ramp, so the shores are smooth
 STRAIT_HALF_WIDTHS_M = (
     (600.0, OPEN_HALF_M),    # open water at the start (the fleet starts at x = 0)
-    (1200.0, 230.0),         # the funnel in; the passage: 460 m
-    (4200.0, 230.0),
+    (1200.0, 260.0),         # the funnel in; the passage: 520 m
+    (4200.0, 260.0),
     (4500.0, 140.0),         # the neck: 280 m
     (5300.0, 140.0),
     (5700.0, OPEN_HALF_M),   # the funnel out; open water to the goal
 )
 #: the centreline's bends: (x m, offset m, sigma m) of Gaussian bumps y = a * exp(-((x - x0) / sigma)^2)
-STRAIT_BENDS = ((2100.0, 220.0, 600.0), (3500.0, -220.0, 600.0), (4900.0, 60.0, 900.0))
+STRAIT_BENDS = ((2100.0, 220.0, 600.0), (3500.0, -220.0, 600.0))
 #: a headland on the passage's south (starboard) shore: (x m, depth m, half-length m)
 STRAIT_HEADLAND = (2800.0, 80.0, 250.0)
 #: small harmonics on the shores (wavelength m, amplitude m, phase rad), north and south differ
@@ -81,7 +82,7 @@ def strait_half_widths_m(x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(x_m, dtype=float)
     half = _cosine_ramp(x, STRAIT_HALF_WIDTHS_M)
     # the ripples fade out in the open water, where they would only dent the chart's edges
-    fade = np.clip((OPEN_HALF_M - half) / (OPEN_HALF_M - 230.0), 0.0, 1.0)
+    fade = np.clip((OPEN_HALF_M - half) / (OPEN_HALF_M - 260.0), 0.0, 1.0)
     north = half + fade * sum(a * np.sin(2 * np.pi * x / lam + ph) for lam, a, ph in NORTH_SHORE_RIPPLE)
     south = half + fade * sum(a * np.sin(2 * np.pi * x / lam + ph) for lam, a, ph in SOUTH_SHORE_RIPPLE)
     hx, depth, half_len = STRAIT_HEADLAND
@@ -126,9 +127,11 @@ HARBOUR_SIZE_PX = (300, 480)
 BASIN_HALF_WIDTH_M = 1000.0
 BREAKWATER_Y_M = 0.0
 QUAY_Y_M = 1600.0
-#: the breakwaters' thickness and the entrance between their heads (on x = 0), m
+#: the breakwaters' thickness, the entrance between them (on x = 0), m, and the jetties that
+#: make the entrance a channel: from the breakwaters' inner ends this far out to sea, m
 BREAKWATER_THICKNESS_M = 45.0
 ENTRANCE_WIDTH_M = 300.0
+JETTY_LENGTH_M = 200.0
 #: the pier: (x m, width m, length m from the quay southwards)
 PIER = (600.0, 45.0, 350.0)
 #: the coast outside the harbour: y = COAST_Y_M + harmonics of x (wavelength m, amplitude m, phase)
@@ -140,7 +143,7 @@ def harbour_land_mask() -> np.ndarray:
     """The harbour's land mask ``[row, col]``, row 0 the north edge: the coast (north of an
     irregular line outside the basin, the straight quay inside it), the two breakwaters (an arm
     from the coast down each side of the basin, then along y = BREAKWATER_Y_M towards the axis,
-    with round heads) and the pier."""
+    then a jetty out to sea either side of the entrance, with a round head) and the pier."""
     width_px, height_px = HARBOUR_SIZE_PX
     x0, y0 = HARBOUR_ORIGIN_XY_M
     xs = x0 + (np.arange(width_px) + 0.5) * HARBOUR_CELL_M
@@ -151,13 +154,15 @@ def harbour_land_mask() -> np.ndarray:
     land = np.where(outside, y >= coast, y >= QUAY_Y_M)
     t = BREAKWATER_THICKNESS_M
     w = BASIN_HALF_WIDTH_M
-    head_x = ENTRANCE_WIDTH_M / 2.0 + t / 2.0  # a head's centre; its round end leaves the entrance
+    jetty_x = ENTRANCE_WIDTH_M / 2.0 + t / 2.0  # a jetty's axis; its inner face leaves the entrance
     arms = (np.abs(x) >= w) & (np.abs(x) <= w + t) & (y >= BREAKWATER_Y_M - t / 2.0)
-    along = (np.abs(x) >= head_x) & (np.abs(x) <= w + t) & (np.abs(y - BREAKWATER_Y_M) <= t / 2.0)
-    heads = np.hypot(np.abs(x) - head_x, y - BREAKWATER_Y_M) <= t / 2.0
+    along = (np.abs(x) >= jetty_x) & (np.abs(x) <= w + t) & (np.abs(y - BREAKWATER_Y_M) <= t / 2.0)
+    jetties = ((np.abs(np.abs(x) - jetty_x) <= t / 2.0) & (y >= BREAKWATER_Y_M - JETTY_LENGTH_M)
+               & (y <= BREAKWATER_Y_M + t / 2.0))
+    heads = np.hypot(np.abs(x) - jetty_x, y - (BREAKWATER_Y_M - JETTY_LENGTH_M)) <= t / 2.0
     px, pw, plen = PIER
     pier = (np.abs(x - px) <= pw / 2.0) & (y >= QUAY_Y_M - plen)
-    return land | arms | along | heads | pier
+    return land | arms | along | jetties | heads | pier
 
 
 # ------------------------------------------------------------------------------------------------
