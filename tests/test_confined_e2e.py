@@ -13,8 +13,8 @@ of tests/conftest.py), shared by every assertion on it.
 The issue's done criteria, on both: no collision (a hull touching land is one), every hull at
 least 20 m from land, the formation converged before the goal, and every follower within
 tolerance of its current slot (scaled, or in column) at least 80 % of the time after the first
-convergence, avoidance episodes aside. Each run takes about 15-45 s of wall time on a quiet
-2-core machine.
+convergence, avoidance episodes aside. Each run simulates about 12 min (harbour) and 23 min
+(strait); without adaptation they took 25 s and 44 s of wall time on the 2-core machine.
 """
 
 from __future__ import annotations
