@@ -133,16 +133,25 @@ def _scaled(value: float | None, factor: float) -> float | None:
 
 
 def _changes(metrics: dict[str, Any]) -> str:
+    """The shapes the formation went through, in short: the least scale of the V and when it
+    was first commanded, the column's first time, and the whole V's last return."""
     changes = metrics.get("formation_changes")
     if changes is None:
         return "-"
     if not changes:
         return "none"
-    words = [f"{c['shape']}{'' if c['shape'] != 'scaled' else ' %.1f' % c['scale']} at {c['t_s'] / 60.0:.1f} min"
-             for c in sorted(changes, key=lambda c: c["t_s"])]
-    if len(words) > 8:
-        words = words[:3] + [f"... ({len(words) - 6} more)"] + words[-3:]
-    return "; ".join(words)
+    changes = sorted(changes, key=lambda c: c["t_s"])
+    words = []
+    scaled = [c for c in changes if c["shape"] == "scaled"]
+    if scaled:
+        least = min(scaled, key=lambda c: (c["scale"], c["t_s"]))
+        words.append(f"V scaled down to {least['scale']:.2f} at {least['t_s'] / 60.0:.1f} min")
+    column = [c for c in changes if c["shape"] == "column"]
+    if column:
+        words.append(f"column at {column[0]['t_s'] / 60.0:.1f} min")
+    if changes[-1]["shape"] == "V":
+        words.append(f"the whole V again at {changes[-1]['t_s'] / 60.0:.1f} min")
+    return "; ".join(words) + f" ({len(changes)} events)"
 
 
 ROWS: tuple[tuple[str, Any], ...] = (
@@ -219,6 +228,18 @@ def _shape_columns(out_dir: Path, sysid: int) -> tuple[np.ndarray, np.ndarray] |
     return (np.array(scale), np.array(column)) if scale else None
 
 
+def _view_m(scenario: Scenario, runs: list[Run], *, margin_m: float = 600.0) -> tuple[float, float, float, float]:
+    """What the panels show: every track, start and goal, with a margin, within the chart."""
+    pts = [np.asarray(scenario.leader.xy_m, float)[None], np.asarray(scenario.mission.waypoints_xy_m, float)]
+    for run in runs:
+        if run.metrics is not None and run.out_dir is not None:
+            pts += [track.xy_m for track in read_trajectory(run.out_dir / TRAJECTORY_FILE).values()]
+    pts = np.concatenate(pts)
+    cx_min, cx_max, cy_min, cy_max = scenario.chart.extent_xy_m
+    return (max(cx_min, pts[:, 0].min() - margin_m), min(cx_max, pts[:, 0].max() + margin_m),
+            max(cy_min, pts[:, 1].min() - margin_m), min(cy_max, pts[:, 1].max() + margin_m))
+
+
 def picture(path: Path, runs: list[Run]) -> None:
     import matplotlib
 
@@ -228,7 +249,7 @@ def picture(path: Path, runs: list[Run]) -> None:
     from autopilot.ground.figures import draw_chart, draw_obstacles, draw_start_goal, new_figure
 
     scenario = next(r.scenario for r in runs if r.scenario is not None)
-    x_min, x_max, y_min, y_max = scenario.chart.extent_xy_m
+    x_min, x_max, y_min, y_max = _view_m(scenario, runs)
     wide = (x_max - x_min) > (y_max - y_min)
     panel_w, panel_h = (12.0, 12.0 * (y_max - y_min) / (x_max - x_min) + 0.8) if wide else \
         (7.0 * (x_max - x_min) / (y_max - y_min) + 1.0, 7.0)
@@ -238,6 +259,8 @@ def picture(path: Path, runs: list[Run]) -> None:
     colors = matplotlib.colormaps["tab10"]
     for ax, run in zip(axes, runs):
         draw_chart(ax, scenario.chart, land_alpha=0.6)
+        ax.set_xlim(x_min, x_max)
+        ax.set_ylim(y_min, y_max)
         draw_obstacles(ax, [o.xy_m for o in scenario.obstacles], [o.collision_radius_m for o in scenario.obstacles],
                        label="obstacle (unknown)")
         draw_start_goal(ax, scenario.leader.xy_m, scenario.mission.waypoints_xy_m)
@@ -276,7 +299,7 @@ def picture(path: Path, runs: list[Run]) -> None:
                      + ("" if land is None else f", hulls {land:.0f} m from land at the least")
                      + f", converged {_num(_scaled(m['formation_converged_s'], 1 / 60.0), '.1f', ' min', none='never')}",
                      fontsize=10)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left", ncol=2)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
 
