@@ -67,10 +67,21 @@ def draw_trajectory(
     plt = _pyplot()
     from matplotlib.patches import Circle
 
-    fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
+    chart = scenario.chart
+    x0, x1, y0, y1 = chart.extent_xy_m
+    pts = np.concatenate([np.asarray(scenario.mission.waypoints_xy_m, dtype=float).reshape(-1, 2)]
+                         + [t.xy_m for t in tracks.values() if len(t.t_s)]
+                         + [np.asarray([o.xy_m for o in scenario.obstacles], dtype=float).reshape(-1, 2)])
+    margin = max(300.0, 0.08 * float(np.ptp(pts, axis=0).max()))
+    xlim = (max(x0, pts[:, 0].min() - margin), min(x1, pts[:, 0].max() + margin))
+    ylim = (max(y0, pts[:, 1].min() - margin), min(y1, pts[:, 1].max() + margin))
+    # the figure takes the map's aspect (a strait 10 km long and 2 km wide is not a square), the
+    # legend goes beside it, so that neither hides a track
+    aspect = (ylim[1] - ylim[0]) / max(xlim[1] - xlim[0], 1.0)
+    map_w_in = 8.0 if aspect <= 1.0 else max(8.0 / aspect, 4.0)
+    map_h_in = min(max(map_w_in * aspect, 2.5), 9.0)
+    fig, ax = plt.subplots(figsize=(map_w_in + 2.6, map_h_in + 1.6), dpi=110)
     try:
-        chart = scenario.chart
-        x0, x1, y0, y1 = chart.extent_xy_m
         if chart.land.any():
             ax.imshow(np.where(chart.land, 1.0, np.nan), origin="lower", extent=(x0, x1, y0, y1), cmap="Greys",
                       vmin=0.0, vmax=1.6, interpolation="nearest", zorder=0)
@@ -84,7 +95,6 @@ def draw_trajectory(
             ax.plot(*o.xy_m, marker="x", color="tab:red", markersize=8, linestyle="none")
         leader = scenario.leader.sysid
         colors = plt.get_cmap("tab10")
-        all_xy = [np.asarray(scenario.mission.waypoints_xy_m)]
         for k, (sysid, track) in enumerate(sorted(tracks.items())):
             if not len(track.t_s):
                 continue
@@ -98,7 +108,6 @@ def draw_trajectory(
                 _mark_changes(ax, track, formation_changes)
             ax.plot(*track.xy_m[0], marker="o", color=color, markersize=6)
             ax.plot(*track.xy_m[-1], marker="s", color=color, markersize=4)
-            all_xy.append(track.xy_m)
         wps = np.asarray(scenario.mission.waypoints_xy_m)
         ax.plot(wps[:, 0], wps[:, 1], marker="*", color="gold", markeredgecolor="black", markersize=13,
                 linestyle="none", label="goal")
@@ -106,16 +115,14 @@ def draw_trajectory(
             v = np.asarray(virtual_obstacles_xy_m, dtype=float).reshape(-1, 2)
             ax.plot(v[:, 0], v[:, 1], marker="x", color="red", markersize=9, markeredgewidth=2, linestyle="none",
                     label="virtual obstacle")
-        pts = np.concatenate(all_xy + [np.asarray([o.xy_m for o in scenario.obstacles]).reshape(-1, 2)])
-        margin = max(300.0, 0.08 * float(np.ptp(pts, axis=0).max()))
-        ax.set_xlim(max(x0, pts[:, 0].min() - margin), min(x1, pts[:, 0].max() + margin))
-        ax.set_ylim(max(y0, pts[:, 1].min() - margin), min(y1, pts[:, 1].max() + margin))
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
         ax.set_aspect("equal")
         ax.set_xlabel("x east (m)")
         ax.set_ylabel("y north (m)")
         ax.set_title(f"{scenario.name}: trajectories")
         ax.grid(True, linewidth=0.3, alpha=0.5)
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, borderaxespad=0.0)
         fig.tight_layout()
         fig.savefig(path)
     finally:
@@ -185,7 +192,8 @@ def _draw_shape_along(fig, ax, track: Track) -> None:
     lines.set_array(scale)
     lines.set_clim(SCALE_MIN, 1.0)
     ax.add_collection(lines)
-    fig.colorbar(lines, ax=ax, shrink=0.7, label="formation scale (leader's track)")
+    fig.colorbar(lines, ax=ax, orientation="horizontal", location="bottom", fraction=0.05, pad=0.2, aspect=40,
+                 label="formation scale (leader's track)")
     for mask, style, label in ((column >= 1.0, "--", "in column"), ((column > 0.0) & (column < 1.0), ":",
                                                                        "V to column")):
         if mask.any():
@@ -196,7 +204,8 @@ def _draw_shape_along(fig, ax, track: Track) -> None:
 def _mark_changes(ax, track: Track, formation_changes: Sequence[Mapping[str, Any]]) -> None:
     """Each FORM event where the leader was at its time (interpolated on its track), labelled."""
     first = True
-    for change in formation_changes:
+    shapes = [c.get("shape") for c in formation_changes]
+    for k, change in enumerate(formation_changes):
         t = change.get("t_s")
         if t is None or not len(track.t_s):
             continue
@@ -204,6 +213,11 @@ def _mark_changes(ax, track: Track, formation_changes: Sequence[Mapping[str, Any
         y = float(np.interp(t, track.t_s, track.xy_m[:, 1]))
         ax.plot(x, y, marker="D", color="tab:purple", markersize=6, linestyle="none", zorder=5,
                 label="formation change (FORM)" if first else None)
-        ax.annotate(change_label(change), (x, y), xytext=(6, 6), textcoords="offset points", fontsize=7,
-                    color="tab:purple", zorder=5)
+        # a run of scaled steps (0.9, 0.8 ... 0.5) is labelled at its ends only: the tenths between
+        # are markers, their words would overlap along the track
+        inner = (shapes[k] == "scaled" and 0 < k < len(shapes) - 1
+                 and shapes[k - 1] == "scaled" and shapes[k + 1] == "scaled")
+        if not inner:
+            ax.annotate(change_label(change), (x, y), xytext=(6, 6), textcoords="offset points", fontsize=7,
+                        color="tab:purple", zorder=5)
         first = False
