@@ -16,6 +16,11 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
    nothing (hold). Every change is announced once (its :class:`autopilot.formation.events.FormationChoice`).
 3. **The slot** eta_i (:func:`autopilot.formation.slots.slot_offset_xy_m`) rotated with the leader's
    course, and its rate eta_i' (:func:`autopilot.formation.slots.slot_velocity_xy_mps`).
+   On a chart with land (:class:`autopilot.formation.water_guide.WaterGuide`) the slot, and the
+   neighbours', goes to safe water (``FORM_LAND_SAFE`` from land and found obstacles); when the
+   straight way to it is blocked by land, the velocity follows the water way (an FMM field of the
+   slot's neighbourhood) at the consensus speed; land is left out of the APF, which keeps to the
+   obstacles the chart does not show.
 4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
    ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
 5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.avoidance.step_avoidance`) with the slot as
@@ -47,9 +52,11 @@ from autopilot.formation.consensus import (
 )
 from autopilot.formation.events import FormationChoice, FormationEvent, FormationSource
 from autopilot.formation.slots import slot_offset_xy_m, slot_velocity_xy_mps
+from autopilot.formation.water_guide import WaterGuide
 from autopilot.geo import wrap_pi
 from autopilot.state import NavState
 from autopilot.formation.lookout import Obstacles
+from autopilot.navigation.chart import Chart
 from autopilot.navigation.setpoint import Setpoint
 from autopilot.scenario import ParamValues
 from autopilot.formation.peers import PeerState, PeerTable
@@ -99,6 +106,9 @@ class Follower:
     #: the leader's route as it last sent it (local metres), for dead reckoning
     leader_route_xy_m: tuple[Point, ...] = ()
     avoidance: AvoidanceState = field(default_factory=AvoidanceState)
+    #: the chart (None or no land: open water, nothing for the water guide to do)
+    chart: Chart | None = None
+    _water: WaterGuide | None = None
     _gains: FormationGains = field(init=False)
     _apf: ApfParams = field(init=False)
     _peer: PeerRepulsionParams = field(init=False)
@@ -109,6 +119,8 @@ class Follower:
     def __post_init__(self) -> None:
         if self.sysid not in self.slots_fwd_stbd_m:
             raise ValueError(f"follower {self.sysid} has no slot")
+        if self.chart is not None and self.chart.land.any():
+            self._water = WaterGuide(chart=self.chart, land_safe_m=self.params["FORM_LAND_SAFE"])
         self.set_params(self.params)
 
     def set_params(self, params: ParamValues) -> None:
@@ -117,6 +129,8 @@ class Follower:
         self._gains = FormationGains.from_params(params)
         self._apf = ApfParams.from_params(params)
         self._peer = PeerRepulsionParams.from_params(params)
+        if self._water is not None:
+            self._water.set_land_safe(params["FORM_LAND_SAFE"])
 
     def set_leader_route(self, route_xy_m: Sequence[Point]) -> None:
         """The route the leader sent (its planned waypoints, its position when it planned first)."""
@@ -176,6 +190,10 @@ class Follower:
         eta = slot_offset_xy_m(slot, leader.course_rad)
         eta_rate = slot_velocity_xy_mps(slot, leader.course_rad, leader.turn_rate_radps)
         goal = leader.xy_m + eta
+        water = None if self._water is None else self._water.guide(t_s=now, own_xy_m=own, goal_xy_m=goal,
+                                                                   obstacles=obstacles)
+        if water is not None:  # confined water: the slot in safe water, land left to the chart
+            goal, eta, obstacles = water.goal_xy_m, water.goal_xy_m - leader.xy_m, water.obstacles
         gains = self._gains
         if choice.source == FormationSource.CONSENSUS:
             neighbours_xy = [leader.xy_m if j == self.leader_sysid else fresh[j].predicted_xy_m(now)
@@ -183,6 +201,9 @@ class Follower:
             neighbours_eta = [np.zeros(2) if j == self.leader_sysid
                               else slot_offset_xy_m(self.slots_fwd_stbd_m[j], leader.course_rad)
                               for j in choice.neighbours]
+            if water is not None:  # their slots in safe water too
+                neighbours_eta = [e if not e.any() else self._water.safe_slot_xy_m(leader.xy_m + e) - leader.xy_m
+                                  for e in neighbours_eta]
             velocity = consensus_velocity_mps(
                 own_xy_m=own, own_slot_xy_m=eta, neighbours_xy_m=neighbours_xy, neighbours_slot_xy_m=neighbours_eta,
                 leader_velocity_xy_mps=leader.velocity_xy_mps, own_slot_velocity_xy_mps=eta_rate,
@@ -193,10 +214,16 @@ class Follower:
                 leader_velocity_xy_mps=leader.velocity_xy_mps, own_slot_velocity_xy_mps=eta_rate,
                 gain_per_s=gains.consensus_gain_per_s, max_speed_mps=gains.max_speed_mps)
 
+        apf_goal, goal_velocity = goal, leader.velocity_xy_mps + eta_rate
+        if water is not None and water.way_unit_xy is not None:
+            # the straight way is blocked: along the water way at the consensus speed (enough to make
+            # way); the APF, for the obstacles, is drawn along it too
+            velocity = water.way_unit_xy * max(float(np.hypot(*velocity)), self._apf.min_speed_mps)
+            apf_goal, goal_velocity = own + water.way_unit_xy * self._water.way_params.lookahead_m, velocity
         self.avoidance, command, avoid_events = step_avoidance(
-            self.avoidance, t_s=now, pos_xy_m=own, vel_xy_mps=nav.vel_xy_mps, goal_xy_m=goal,
+            self.avoidance, t_s=now, pos_xy_m=own, vel_xy_mps=nav.vel_xy_mps, goal_xy_m=apf_goal,
             obstacles_xy_m=obstacles.xy_m, obstacle_radii_m=obstacles.radii_m, params=self._apf,
-            goal_velocity_xy_mps=leader.velocity_xy_mps + eta_rate)
+            goal_velocity_xy_mps=goal_velocity)
         if command is not None:
             velocity = command.velocity_xy_mps
         events += avoid_events

@@ -161,6 +161,8 @@ PARAM_TABLE: tuple[ParamSpec, ...] = (
                           "its worst follower's slot error beyond the tolerance; 0 = off"),
     ParamSpec(name="FORM_PACE_MIN", unit="1", min_value=0.1, max_value=1.0, default=0.5,
               description="the leader's pace never drops below this fraction of CRUISE_SPEED"),
+    ParamSpec(name="FORM_LAND_SAFE", unit="m", min_value=0.0, max_value=500.0, default=60.0,
+              description="every slot (its centre) at least this far from land and from found obstacles' edges"),
     # -- improved APF (issue 5): ApfParams's fields and defaults ------------------------------
     ParamSpec(name="APF_K_ATT", unit="1/s", min_value=1e-4, max_value=10.0, default=_LAW_DEFAULT["APF_K_ATT"],
               description="APF attraction gain k toward the slot (paper eq. 24-25): m/s per m, 1/s"),

@@ -92,7 +92,7 @@ class Pilot:
         else:
             follower = Follower(sysid=sysid, leader_sysid=leader_sysid,
                                 listens_to=tuple(scenario.formation.listens_to.get(sysid, (leader_sysid,))),
-                                slots_fwd_stbd_m=slots, params=params)
+                                slots_fwd_stbd_m=slots, params=params, chart=scenario.chart)
         return cls(sysid=sysid, helm=helm, lookout=lookout, peers=peers if peers is not None else PeerTable(),
                    follower=follower, leader=leader)
 

@@ -1,0 +1,108 @@
+"""A follower's guide in confined water (issue 13): its slot moved to safe water, the way to it
+by water when the straight way is blocked, and the APF left to the obstacles the chart does not
+show. One :class:`WaterGuide` per follower on a chart with land (on open water there is
+nothing to guide and the follower does as before); :meth:`WaterGuide.guide` each step, right
+after the slot is known.
+
+1. **The safe slot** (:func:`autopilot.formation.safe_water.safe_slot_xy_m`): at least
+   ``FORM_LAND_SAFE`` from land, and from the edges of the objects the follower's own sensor
+   shows now (:func:`autopilot.formation.lookout.sensed_objects` of the returns the chart does
+   not explain).
+2. **The water way** (:class:`autopilot.formation.water_way.WaterWay`): when the straight way to
+   the safe slot passes within the hull plus a margin of land, a unit vector along the way round.
+3. **The APF's obstacles**: the chart's land and the sensor's returns on it (within
+   :data:`CHARTED_RETURN_CELLS` cells of land, or off the chart, whose edge the sensor sees as a
+   coast) are taken out: land is kept off by the safe slot and the water way, which know where it
+   is; left in, its repulsion (about 20 m/s 60 m from a coast) would hold the follower far from a
+   slot that the water allows.
+
+Local frame, x east, y north, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot.formation.lookout import Obstacles, sensed_objects
+from autopilot.formation.safe_water import SafeWater, safe_slot_xy_m
+from autopilot.formation.water_way import WaterWay, WaterWayParams
+from autopilot.navigation.chart import Chart
+
+#: A sensor return this close to land (its cell's centre within this many cells of a land
+#: cell's centre) is the coast the chart shows: the ray stops at the first land sample, which is
+#: on a land cell or within a quarter cell before it.
+CHARTED_RETURN_CELLS = 2.0
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class WaterGuidance:
+    """One step's guidance: ``goal_xy_m`` the safe slot (``moved`` if it is not the slot),
+    ``way_unit_xy`` the direction of the water way (None: the straight way is clear), and the
+    ``obstacles`` for the APF (the chart's land taken out)."""
+
+    goal_xy_m: np.ndarray
+    moved: bool
+    way_unit_xy: np.ndarray | None
+    obstacles: Obstacles
+
+
+def charted(chart: Chart, points_xy_m: np.ndarray) -> np.ndarray:
+    """True for each point (N x 2) off the chart or within :data:`CHARTED_RETURN_CELLS` of land."""
+    pts = np.asarray(points_xy_m, dtype=float).reshape(-1, 2)
+    ny, nx = chart.shape
+    x0, y0 = chart.origin_xy_m
+    ix = np.floor((pts[:, 0] - x0) / chart.cell_m).astype(np.intp)
+    iy = np.floor((pts[:, 1] - y0) / chart.cell_m).astype(np.intp)
+    on = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    near = np.ones(len(pts), dtype=bool)
+    near[on] = chart.distance_to_land_m[iy[on], ix[on]] <= CHARTED_RETURN_CELLS * chart.cell_m
+    return near
+
+
+def without_charted_land(chart: Chart, obstacles: Obstacles) -> Obstacles:
+    """The obstacles (and returns) the chart does not explain (:func:`charted`)."""
+    keep = ~charted(chart, obstacles.xy_m)
+    returns = obstacles.returns_xy_m
+    return Obstacles(xy_m=obstacles.xy_m[keep], radii_m=obstacles.radii_m[keep],
+                     returns_xy_m=returns[~charted(chart, returns)], scan_fresh=obstacles.scan_fresh)
+
+
+@dataclass(kw_only=True)
+class WaterGuide:
+    """One follower's safe water (per ``FORM_LAND_SAFE``, built on first use) and water way."""
+
+    chart: Chart
+    land_safe_m: float
+    way_params: WaterWayParams = field(default_factory=WaterWayParams)
+    _safe: SafeWater | None = None
+    _way: WaterWay | None = None
+
+    def __post_init__(self) -> None:
+        self._way = WaterWay(chart=self.chart, params=self.way_params)
+
+    def set_land_safe(self, land_safe_m: float) -> None:
+        """A new FORM_LAND_SAFE: the safe-water table is made again when next needed."""
+        if land_safe_m != self.land_safe_m:
+            self.land_safe_m, self._safe = land_safe_m, None
+
+    @property
+    def safe(self) -> SafeWater:
+        """The chart's safe water at ``land_safe_m`` (its table computed on first use)."""
+        if self._safe is None:
+            self._safe = SafeWater(chart=self.chart, clearance_m=self.land_safe_m)
+        return self._safe
+
+    def guide(self, *, t_s: float, own_xy_m, goal_xy_m, obstacles: Obstacles) -> WaterGuidance:
+        """The module's steps 1-3 for the follower at ``own_xy_m`` whose slot is ``goal_xy_m``."""
+        seen = without_charted_land(self.chart, obstacles)
+        discs = sensed_objects(seen.returns_xy_m, own_xy_m=(float(own_xy_m[0]), float(own_xy_m[1])))
+        goal, moved = safe_slot_xy_m(self.safe, goal_xy_m, discs_xy_m=[d.centre_xy_m for d in discs],
+                                     discs_radius_m=[d.radius_m for d in discs])
+        way = self._way.direction(t_s=t_s, own_xy_m=own_xy_m, slot_xy_m=goal)
+        return WaterGuidance(goal_xy_m=goal, moved=moved, way_unit_xy=way, obstacles=seen)
+
+    def safe_slot_xy_m(self, xy_m) -> np.ndarray:
+        """Another vessel's slot in safe water, the chart only (for the consensus's neighbours)."""
+        return safe_slot_xy_m(self.safe, xy_m)[0]
