@@ -1,6 +1,6 @@
 """The narrow-gap trap of the improved APF, counted over random obstacle sets.
 
-    PYTHONPATH=$PWD python benchmarks/narrow_gap.py [--cases 300] [--seed 13] [--show]
+    PYTHONPATH=$PWD python benchmarks/narrow_gap.py [--cases 300] [--seed 13] [--merge-gap M] [--show]
 
 Each case is one of the avoidance property test's kind (``tests/test_avoidance.py``,
 ``test_the_ship_never_enters_a_collision_radius``): one to three round obstacles, centres
@@ -10,6 +10,7 @@ x in [-150, 150] m, y in [350, 900] m, radii 10-80 m, the point-mass ship of tha
 failures are listed with the narrowest gap between two obstacles' edges (a gap narrower than
 the two repulsion poles, 2 * APF margin plus what the field needs to let a ship through, is
 the trap). Prints the counts, and the collisions (least clearance <= 0), which must stay 0.
+``--merge-gap 0`` is the APF before the fix (no two obstacles taken as one).
 """
 
 from __future__ import annotations
@@ -47,9 +48,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cases", type=int, default=300)
     parser.add_argument("--seed", type=int, default=13)
+    parser.add_argument("--merge-gap", type=float, default=ApfParams().merge_gap_m,
+                        help="ApfParams.merge_gap_m, m (0: no merging, the APF before the fix)")
     parser.add_argument("--show", action="store_true", help="list every failing case")
     args = parser.parse_args()
-    params = ApfParams()
+    params = ApfParams(merge_gap_m=args.merge_gap)
     t0 = time.perf_counter()
     failed, collided = [], []
     for n, (xy, radii) in enumerate(random_cases(args.cases, args.seed)):
@@ -59,7 +62,7 @@ def main() -> None:
             failed.append((n, xy, radii, track[-1]))
         if least <= 0.0:
             collided.append(n)
-    print(f"{args.cases} cases (seed {args.seed}): {len(failed)} never reach the goal, "
+    print(f"{args.cases} cases (seed {args.seed}), merge gap {args.merge_gap:g} m: {len(failed)} never reach the goal, "
           f"{len(collided)} collide; {time.perf_counter() - t0:.0f} s")
     if args.show:
         for n, xy, radii, end in failed:

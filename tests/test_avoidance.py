@@ -457,3 +457,66 @@ def test_place_virtual_obstacle_side_override():
     with pytest.raises(ValueError, match="side"):
         place_virtual_obstacle(pos_xy_m=(0.0, 0.0), goal_xy_m=(0.0, 1.0), obstacles_xy_m=[], params=ApfParams(),
                                side="aft")
+
+
+# ------------------------------------------------------------------------------------------------
+# the narrow-gap trap: two obstacles too close to pass between are taken as one
+# ------------------------------------------------------------------------------------------------
+#: benchmarks/narrow_gap.py's case 148 of seed 13: edges 57 m apart across the ship's way
+GAP_OBSTACLES = [(-55.4, 511.2), (108.3, 554.4)]
+GAP_RADII = [43.8, 67.4]
+
+
+def test_enclosing_disc():
+    from autopilot.formation.apf import enclosing_disc
+
+    centre, radius = enclosing_disc(np.array([0.0, 0.0]), 10.0, np.array([100.0, 0.0]), 30.0)
+    assert radius == pytest.approx(70.0)  # (100 + 10 + 30) / 2
+    np.testing.assert_allclose(centre, (60.0, 0.0))  # its edges at -10 and 130 m
+    centre, radius = enclosing_disc(np.array([0.0, 0.0]), 50.0, np.array([10.0, 0.0]), 5.0)
+    assert radius == 50.0 and tuple(centre) == (0.0, 0.0)  # the larger holds the other
+
+
+def test_obstacles_with_a_narrow_gap_are_merged_unless_the_ship_is_in_it():
+    from autopilot.formation.apf import merged_obstacles
+
+    pair, radii = [(0.0, 500.0), (150.0, 500.0)], [30.0, 30.0]  # edges 90 m apart
+    xy, r = merged_obstacles((75.0, 0.0), pair, radii, gap_m=120.0)
+    np.testing.assert_allclose(xy, [(75.0, 500.0)])
+    np.testing.assert_allclose(r, [105.0])
+    xy, r = merged_obstacles((75.0, 0.0), pair, radii, gap_m=90.0)  # not narrower than the limit
+    assert len(xy) == 2
+    xy, r = merged_obstacles((75.0, 480.0), pair, radii, gap_m=120.0)  # in the gap: through it
+    assert len(xy) == 2
+    xy, r = merged_obstacles((75.0, 0.0), pair, radii, gap_m=0.0)
+    np.testing.assert_array_equal(xy, pair)
+    # a chain of three: one disc, and an obstacle far off kept apart
+    xy, r = merged_obstacles((0.0, 0.0), [(0.0, 500.0), (100.0, 500.0), (200.0, 500.0), (900.0, 0.0)],
+                             [20.0, 20.0, 20.0, 10.0], gap_m=120.0)
+    assert len(xy) == 2
+    np.testing.assert_allclose(sorted(r), [10.0, 120.0])
+
+
+def test_the_narrow_gap_trap_without_merging_and_the_way_round_with_it():
+    trapped, _, _ = sail_point_mass(ApfParams(merge_gap_m=0.0), obstacles=GAP_OBSTACLES, radii=GAP_RADII,
+                                    goal=(0.0, 1400.0), duration_s=600.0, stop_at_goal=True)
+    assert math.dist(trapped[-1], (0.0, 1400.0)) > 800.0  # stopped in front of the gap
+    track, events, min_clearance = sail_point_mass(ApfParams(), obstacles=GAP_OBSTACLES, radii=GAP_RADII,
+                                                   goal=(0.0, 1400.0), duration_s=600.0, stop_at_goal=True)
+    assert math.dist(track[-1], (0.0, 1400.0)) < 1.0
+    assert isinstance(events[-1], AvoidanceLeft)
+    assert min_clearance > ApfParams().collision_margin_m
+    # round the pair, not through the gap: wherever it crosses the line of the centres, it is
+    # outside both
+    a, b = np.array(GAP_OBSTACLES)
+
+    def side(p):
+        return (b - a)[0] * (p - a)[1] - (b - a)[1] * (p - a)[0]
+
+    crossings = 0
+    for p, q in zip(track[:-1], track[1:]):
+        if side(p) * side(q) < 0.0:
+            crossings += 1
+            u = float(np.dot(p - a, b - a) / np.dot(b - a, b - a))
+            assert u < -GAP_RADII[0] / np.hypot(*(b - a)) or u > 1.0 + GAP_RADII[1] / np.hypot(*(b - a))
+    assert crossings >= 1

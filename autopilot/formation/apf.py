@@ -103,6 +103,9 @@ class ApfParams:
     #: to its minimum speed; 0.5: it turns abeam at half speed and only slows to the minimum
     #: when told to turn round); see ``force_to_velocity_mps``
     turn_slowdown: float = 0.5
+    #: two obstacles whose edges are closer than this are taken as one, their enclosing disc,
+    #: while the ship is outside it (the narrow-gap trap: see ``merged_obstacles``); 0: never, m
+    merge_gap_m: float = 120.0
     #: leave avoidance after nothing has been within ``influence_m`` for this long, s
     exit_hold_s: float = 3.0
     #: the command's speed limits in avoidance, m/s (the follower's, as the consensus law's)
@@ -115,7 +118,7 @@ class ApfParams:
                      "stall_window_s", "stall_progress_m", "collinear_tolerance_m", "exit_hold_s",
                      "max_speed_mps", "min_speed_mps"):
             require_positive(name, getattr(self, name))
-        for name in ("collision_margin_m", "stall_ignore_within_m"):
+        for name in ("collision_margin_m", "stall_ignore_within_m", "merge_gap_m"):
             value = getattr(self, name)
             require(math.isfinite(value) and value >= 0.0, f"{name} must be >= 0 and finite, got {value!r}")
         require(self.collision_margin_m + self.min_rho_m < self.influence_m,
@@ -359,6 +362,61 @@ def force_to_velocity_mps(
         cos = float(unit @ np.asarray(course_unit_xy, dtype=float))
         speed *= max(1.0 - turn_slowdown + turn_slowdown * cos, 0.0)
     return unit * max(speed, min_speed_mps)
+
+
+# ------------------------------------------------------------------------------------------------
+# The narrow gap: two obstacles taken as one
+# ------------------------------------------------------------------------------------------------
+def enclosing_disc(centre_a_xy_m: np.ndarray, radius_a_m: float, centre_b_xy_m: np.ndarray,
+                   radius_b_m: float) -> tuple[np.ndarray, float]:
+    """The smallest disc holding two discs, local metres: radius ``R = (d + r_a + r_b) / 2``
+    (``d`` between the centres), centre on the line of centres ``R - r_a`` from a's; the larger
+    disc itself when it holds the other."""
+    a, b = np.asarray(centre_a_xy_m, dtype=float), np.asarray(centre_b_xy_m, dtype=float)
+    d = float(np.hypot(*(b - a)))
+    if d + radius_b_m <= radius_a_m:
+        return a, float(radius_a_m)
+    if d + radius_a_m <= radius_b_m:
+        return b, float(radius_b_m)
+    big = 0.5 * (d + radius_a_m + radius_b_m)
+    return a + (big - radius_a_m) / d * (b - a), big
+
+
+def merged_obstacles(
+    pos_xy_m: ArrayLike, obstacles_xy_m: ArrayLike, radii_m: ArrayLike | None, *, gap_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The obstacles with every two whose edges are less than ``gap_m`` apart taken as one:
+    their :func:`enclosing_disc`, merged again with any other in turn, unless the ship at
+    ``pos_xy_m`` is inside that disc (it is in the gap already: the ordinary field takes it
+    through). Returns ``(centres N' x 2, radii N')``; unchanged for ``gap_m = 0``.
+
+    Why: in a gap narrower than about two repulsion poles plus what the field needs to let a ship
+    through, the two repulsions and the attraction have a local minimum between the obstacles,
+    and the virtual obstacles of eq. 29-31, placed abeam, push the ship into one of the two
+    (``benchmarks/narrow_gap.py``: 4 of 300 random obstacle sets stopped there). As one convex
+    obstacle the pair is figure 8's case, which the virtual obstacle solves."""
+    pos = as_xy(pos_xy_m, "pos_xy_m")
+    centres = [np.asarray(c, dtype=float) for c in as_points(obstacles_xy_m, "obstacles_xy_m")]
+    radii = [float(r) for r in as_radii(radii_m, len(centres))]
+    if gap_m <= 0.0 or len(centres) < 2:
+        return np.asarray(centres, dtype=float).reshape(-1, 2), np.asarray(radii, dtype=float)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(centres)):
+            for j in range(i):
+                if float(np.hypot(*(centres[i] - centres[j]))) - radii[i] - radii[j] >= gap_m:
+                    continue
+                centre, radius = enclosing_disc(centres[j], radii[j], centres[i], radii[i])
+                if float(np.hypot(*(pos - centre))) <= radius:
+                    continue
+                centres[j], radii[j] = centre, radius
+                del centres[i], radii[i]
+                merged = True
+                break
+            if merged:
+                break
+    return np.asarray(centres, dtype=float).reshape(-1, 2), np.asarray(radii, dtype=float)
 
 
 # ------------------------------------------------------------------------------------------------

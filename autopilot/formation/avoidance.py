@@ -17,10 +17,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from autopilot.formation.apf import (
-    ApfForces, ApfParams, apf_forces, force_to_velocity_mps, is_local_minimum, place_virtual_obstacle,
+    ApfForces, ApfParams, apf_forces, force_to_velocity_mps, is_local_minimum, merged_obstacles,
+    place_virtual_obstacle,
 )
 from autopilot.formation.events import AvoidanceEntered, AvoidanceEvent, AvoidanceLeft, VirtualObstacleAdded
-from autopilot.formation.vectors import as_points, as_radii, as_xy, unit_or
+from autopilot.formation.vectors import as_xy, unit_or
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -80,8 +81,8 @@ def step_avoidance(
     """
     pos = as_xy(pos_xy_m, "pos_xy_m")
     goal = as_xy(goal_xy_m, "goal_xy_m")
-    obstacles = as_points(obstacles_xy_m, "obstacles_xy_m")
-    radii = as_radii(obstacle_radii_m, len(obstacles))
+    # the narrow-gap trap: two obstacles too close to pass between are one (merged_obstacles)
+    obstacles, radii = merged_obstacles(pos, obstacles_xy_m, obstacle_radii_m, gap_m=params.merge_gap_m)
     clearance = np.hypot(*(pos - obstacles).T).reshape(-1) - radii
     in_range = bool(np.any(clearance <= params.influence_m))
     here = (float(pos[0]), float(pos[1]))
