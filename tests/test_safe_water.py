@@ -48,13 +48,13 @@ def channel_chart(seed: int, *, cell_m: float) -> Chart:
 def test_a_slot_near_a_straight_coast_moves_straight_out_to_the_clearance():
     chart = coast_chart()
     safe = SafeWater(chart=chart, clearance_m=60.0)
-    # 20 m off the coast (x = 120 m): the first safe column is the one whose centre is 60 m
-    # from the coast's face, x = 160..170 -> centre 165 m; y stays in its cell's centre
+    # 20 m off the coast (x = 120 m): straight out to 60 m from it
     xy, moved = safe_slot_xy_m(safe, (120.0, 303.0))
     assert moved
-    np.testing.assert_allclose(xy, (165.0, 305.0))
+    np.testing.assert_allclose(xy, (160.0, 303.0))
     assert float(chart.clearance_m(xy[None])[0]) >= 60.0
-    # on land too
+    # on land: to the nearest safe cell's centre, the first column whose centre is 60 m from the
+    # coast's face (x = 160..170 m: 165 m), the row's centre
     xy, moved = safe_slot_xy_m(safe, (40.0, 303.0))
     assert moved
     np.testing.assert_allclose(xy, (165.0, 305.0))
@@ -79,10 +79,25 @@ def test_the_table_is_computed_on_first_use_and_kept():
     assert "nearest_safe_cell" not in safe.__dict__
     safe_slot_xy_m(safe, (500.0, 300.0))  # safe: no table needed
     assert "nearest_safe_cell" not in safe.__dict__
-    safe_slot_xy_m(safe, (110.0, 300.0))
+    safe_slot_xy_m(safe, (110.0, 300.0))  # straight out: the nearest land only
+    assert "nearest_safe_cell" not in safe.__dict__
+    land = safe.__dict__["nearest_land_cell"]
+    safe_slot_xy_m(safe, (50.0, 300.0))  # on land: the table
     table = safe.__dict__["nearest_safe_cell"]
-    safe_slot_xy_m(safe, (105.0, 200.0))
-    assert safe.__dict__["nearest_safe_cell"] is table
+    safe_slot_xy_m(safe, (55.0, 200.0))
+    safe_slot_xy_m(safe, (115.0, 200.0))
+    assert safe.__dict__["nearest_safe_cell"] is table and safe.__dict__["nearest_land_cell"] is land
+
+
+def test_in_a_bay_narrower_than_twice_the_clearance_it_goes_to_the_nearest_safe_cell():
+    # a bay 60 m wide cut 200 m into the coast: straight out from one side is too near the other
+    land = np.zeros((60, 100), dtype=bool)
+    land[:, :30] = True
+    land[30:33, 10:30] = False  # the bay, x 100..300, y 300..330
+    chart = Chart(land=land, cell_m=10.0)
+    xy, moved = safe_slot_xy_m(SafeWater(chart=chart, clearance_m=60.0), (150.0, 315.0))
+    assert moved and float(chart.clearance_m(xy[None])[0]) >= 60.0 - TOLERANCE_CELLS * 10.0
+    assert xy[0] > 300.0  # out of the bay
 
 
 def test_nowhere_safe_goes_to_the_farthest_water():

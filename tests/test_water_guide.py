@@ -117,3 +117,14 @@ def test_a_new_land_safe_distance_makes_the_table_again():
     f = follower(spit_chart())
     f.set_params(Params.defaults().with_values({"FORM_LAND_SAFE": 120.0}))
     assert f._water.safe.clearance_m == 120.0
+
+
+def test_a_velocity_that_would_run_aground_is_turned_along_the_water_way():
+    guide = WaterGuide(chart=spit_chart(), land_safe_m=60.0)
+    # south of the spit's tip heading north at 6 m/s: aground within 10 s
+    v = guide.keep_off_land(t_s=0.0, own_xy_m=(780.0, 440.0), goal_xy_m=(1000.0, 700.0), velocity_xy_mps=(0.0, 6.0))
+    assert math.hypot(*v) == 6.0
+    assert v[0] > 0.5 * 6.0  # round the tip, east
+    # heading east, clear: unchanged
+    v = guide.keep_off_land(t_s=0.0, own_xy_m=(780.0, 440.0), goal_xy_m=(1000.0, 700.0), velocity_xy_mps=(6.0, 0.0))
+    assert tuple(v) == (6.0, 0.0)

@@ -38,7 +38,8 @@ def sail(chart: Chart, way: WaterWay, *, start, slot, speed_mps: float = 5.0, st
         to = np.asarray(slot) - x
         if math.hypot(*to) < 5.0:
             break
-        d = way.direction(t_s=k * step_s, own_xy_m=x, slot_xy_m=slot)
+        d = way.direction(t_s=k * step_s, own_xy_m=x, slot_xy_m=slot) if way.blocked(own_xy_m=x, slot_xy_m=slot) \
+            else None
         if d is None:
             d = to / math.hypot(*to)
         x = x + step_s * min(speed_mps, math.hypot(*to) / step_s) * d
@@ -122,11 +123,22 @@ def test_no_way_when_the_slot_is_on_land_or_walled_off():
     assert WaterWay(chart=walled).direction(t_s=0.0, own_xy_m=FOLLOWER_XY_M, slot_xy_m=SLOT_XY_M) is None
 
 
+def test_blocked_by_the_straight_way_or_by_the_way_ahead():
+    way = WaterWay(chart=peninsula_chart())
+    assert way.blocked(own_xy_m=FOLLOWER_XY_M, slot_xy_m=SLOT_XY_M)
+    assert not way.blocked(own_xy_m=(1000.0, 300.0), slot_xy_m=(1000.0, 700.0))
+    # slot clear ahead, but heading north-west at 7 m/s: in 10 s into the spit's tip
+    assert way.blocked(own_xy_m=(850.0, 440.0), slot_xy_m=(1000.0, 700.0), velocity_xy_mps=(-4.0, 6.0))
+    assert not way.blocked(own_xy_m=(850.0, 440.0), slot_xy_m=(1000.0, 700.0), velocity_xy_mps=(4.0, 6.0))
+    assert not way.blocked(own_xy_m=(850.0, 440.0))
+
+
 def test_the_field_is_marched_again_only_when_the_slot_moves_or_it_is_old():
     chart = peninsula_chart()
     way = WaterWay(chart=chart, params=WaterWayParams(recompute_cells=2.0, recompute_s=5.0))
     assert way.direction(t_s=0.0, own_xy_m=FOLLOWER_XY_M, slot_xy_m=SLOT_XY_M) is not None
     first = way.way
+    assert first.t_s == 0.0
     way.direction(t_s=1.0, own_xy_m=(310.0, 300.0), slot_xy_m=(315.0, 700.0))  # 1.5 cells
     assert way.way is first
     way.direction(t_s=2.0, own_xy_m=(310.0, 300.0), slot_xy_m=(330.0, 700.0))  # 3 cells
@@ -136,9 +148,9 @@ def test_the_field_is_marched_again_only_when_the_slot_moves_or_it_is_old():
     assert way.way is second
     way.direction(t_s=7.0, own_xy_m=(310.0, 300.0), slot_xy_m=(330.0, 700.0))
     assert way.way is not second
-    # the straight way clear: no way, the field dropped
-    assert way.direction(t_s=8.0, own_xy_m=(300.0, 600.0), slot_xy_m=(300.0, 700.0)) is None
-    assert way.way is None
+    # the follower outside the window
+    way.direction(t_s=7.5, own_xy_m=(1450.0, 300.0), slot_xy_m=(330.0, 700.0))
+    assert way.way.reaches((1450.0, 300.0))
 
 
 @pytest.mark.parametrize("kwargs", [{"margin_m": 0.0}, {"hull_radius_m": -1.0}, {"recompute_s": math.inf}])

@@ -18,9 +18,10 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
    course, and its rate eta_i' (:func:`autopilot.formation.slots.slot_velocity_xy_mps`).
    On a chart with land (:class:`autopilot.formation.water_guide.WaterGuide`) the slot, and the
    neighbours', goes to safe water (``FORM_LAND_SAFE`` from land and found obstacles); when the
-   straight way to it is blocked by land, the velocity follows the water way (an FMM field of the
-   slot's neighbourhood) at the consensus speed; land is left out of the APF, which keeps to the
-   obstacles the chart does not show.
+   straight way to it (or the consensus velocity's way ahead) is blocked by land, the velocity
+   follows the water way (an FMM field of the slot's neighbourhood) at the consensus speed, and so
+   does a final velocity whose way ahead is blocked; land is left out of the APF, which keeps to
+   the obstacles the chart does not show.
 4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
    ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
 5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.avoidance.step_avoidance`) with the slot as
@@ -215,11 +216,13 @@ class Follower:
                 gain_per_s=gains.consensus_gain_per_s, max_speed_mps=gains.max_speed_mps)
 
         apf_goal, goal_velocity = goal, leader.velocity_xy_mps + eta_rate
-        if water is not None and water.way_unit_xy is not None:
-            # the straight way is blocked: along the water way at the consensus speed (enough to make
+        way = None if water is None else self._water.way_unit_xy(t_s=now, own_xy_m=own, goal_xy_m=goal,
+                                                                 velocity_xy_mps=velocity)
+        if way is not None:
+            # the way is blocked by land: along the water way at the consensus speed (enough to make
             # way); the APF, for the obstacles, is drawn along it too
-            velocity = water.way_unit_xy * max(float(np.hypot(*velocity)), self._apf.min_speed_mps)
-            apf_goal, goal_velocity = own + water.way_unit_xy * self._water.way_params.lookahead_m, velocity
+            velocity = way * max(float(np.hypot(*velocity)), self._apf.min_speed_mps)
+            apf_goal, goal_velocity = own + way * self._water.way_params.lookahead_m, velocity
         self.avoidance, command, avoid_events = step_avoidance(
             self.avoidance, t_s=now, pos_xy_m=own, vel_xy_mps=nav.vel_xy_mps, goal_xy_m=apf_goal,
             obstacles_xy_m=obstacles.xy_m, obstacle_radii_m=obstacles.radii_m, params=self._apf,
@@ -232,6 +235,8 @@ class Follower:
             velocity = velocity + peer_repulsion(own, [p.predicted_xy_m(now) for p in fresh.values()],
                                                  params=self._peer)
         velocity = saturate_velocity_mps(velocity, gains.max_speed_mps)
+        if water is not None:  # nothing pushes it aground
+            velocity = self._water.keep_off_land(t_s=now, own_xy_m=own, goal_xy_m=goal, velocity_xy_mps=velocity)
         course, speed = velocity_to_setpoints(velocity, fallback_course_rad=nav.course_rad,
                                               still_below_mps=gains.still_below_mps)
         return FollowOutput(setpoint=Setpoint(course_rad=course, speed_mps=speed), velocity_xy_mps=velocity,

@@ -13,8 +13,12 @@ exact clearance of a safe centre (:meth:`autopilot.navigation.chart.Chart.cleara
 the nearest land square) is then at least ``D - (sqrt(2) - 1) c / 2``. The nearest safe cell
 of every cell is one Euclidean distance transform of the unsafe mask with ``return_indices``
 (scipy.ndimage.distance_transform_edt). A point is moved only when its exact clearance is
-below ``D``; it goes to the centre of the safe cell nearest its own cell, so it moves at most
-about a cell farther than the true nearest safe point.
+below ``D``. A point on water first goes straight out from the land nearest it, to ``D`` from
+that land's edge (the nearest point of the land cell nearest its cell, ``q``:
+``p' = q + D (p - q) / |p - q|``), which along a coast is the nearest safe point and moves
+smoothly with ``p``; when other land is nearer than ``D`` to that point (a bay, a narrows) or
+``p`` is on land, it goes to the centre of the safe cell nearest its own cell, so it moves at
+most about a cell farther than the true nearest safe point.
 
 **Found obstacles** are discs (centre, radius): a point closer than ``radius + D`` to a centre
 is pushed radially out to ``radius + D`` (a point on the centre goes east), then re-checked on
@@ -79,6 +83,37 @@ class SafeWater:
         ix.setflags(write=False)
         return iy, ix
 
+    @functools.cached_property
+    def nearest_land_cell(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(iy, ix)`` arrays ``[iy, ix]``: the land cell nearest each cell (itself on land);
+        the chart has land (:meth:`chart_safe_xy_m` asks only then)."""
+        from scipy import ndimage
+
+        _, (iy, ix) = ndimage.distance_transform_edt(~self.chart.land, return_distances=True, return_indices=True)
+        iy.setflags(write=False)
+        ix.setflags(write=False)
+        return iy, ix
+
+    def _straight_out_xy_m(self, p: np.ndarray, iy: int, ix: int) -> np.ndarray | None:
+        """``p`` moved straight out from the land nearest it to ``clearance_m`` from its edge, if
+        that point is safe (see the module's docstring); None if not, or ``p`` is on land."""
+        chart = self.chart
+        if chart.land[iy, ix]:
+            return None
+        ly, lx = (int(a[iy, ix]) for a in self.nearest_land_cell)
+        cx, cy = chart.centre_of(ly, lx)
+        half = 0.5 * chart.cell_m
+        q = np.array([min(max(p[0], cx - half), cx + half), min(max(p[1], cy - half), cy + half)])
+        away = p - q
+        norm = float(np.hypot(*away))
+        if norm <= 0.0:
+            return None
+        # a hair beyond, so that rounding does not leave it a hair short
+        out = q + (self.clearance_m + 1e-6 * chart.cell_m) / norm * away
+        if not chart.contains((out[0], out[1])) or float(chart.clearance_m(out[None, :])[0]) < self.clearance_m:
+            return None
+        return out
+
     def chart_safe_xy_m(self, xy_m: ArrayLike) -> tuple[np.ndarray, bool]:
         """The chart part of :func:`safe_slot_xy_m`: ``(point, moved)``, local metres."""
         p = np.asarray(xy_m, dtype=float).reshape(2)
@@ -92,6 +127,9 @@ class SafeWater:
             return p, False
         if float(chart.clearance_m(p[None, :])[0]) >= self.clearance_m:
             return p, False
+        out = self._straight_out_xy_m(p, iy, ix)
+        if out is not None:
+            return out, True
         nearest = self.nearest_safe_cell
         if nearest is None:  # nowhere is safe: the farthest from land there is
             jy, jx = np.unravel_index(int(np.argmax(chart.distance_to_land_m)), chart.shape)

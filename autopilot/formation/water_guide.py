@@ -8,9 +8,13 @@ after the slot is known.
    ``FORM_LAND_SAFE`` from land, and from the edges of the objects the follower's own sensor
    shows now (:func:`autopilot.formation.lookout.sensed_objects` of the returns the chart does
    not explain).
-2. **The water way** (:class:`autopilot.formation.water_way.WaterWay`): when the straight way to
-   the safe slot passes within the hull plus a margin of land, a unit vector along the way round.
-3. **The APF's obstacles**: the chart's land and the sensor's returns on it (within
+2. **The water way** (:class:`autopilot.formation.water_way.WaterWay`, :meth:`WaterGuide.way_unit_xy`):
+   when the straight way to the safe slot, or the consensus velocity's way ahead, passes within
+   the hull plus a margin of land, a unit vector along the way round.
+3. **Land has the last word** (:meth:`WaterGuide.keep_off_land`): a commanded velocity whose way
+   ahead passes within the hull plus the margin of land (the APF's or the peers' push) is turned
+   along the water way, at its speed.
+4. **The APF's obstacles**: the chart's land and the sensor's returns on it (within
    :data:`CHARTED_RETURN_CELLS` cells of land, or off the chart, whose edge the sensor sees as a
    coast) are taken out: land is kept off by the safe slot and the water way, which know where it
    is; left in, its repulsion (about 20 m/s 60 m from a coast) would hold the follower far from a
@@ -39,12 +43,10 @@ CHARTED_RETURN_CELLS = 2.0
 @dataclass(frozen=True, kw_only=True, eq=False)
 class WaterGuidance:
     """One step's guidance: ``goal_xy_m`` the safe slot (``moved`` if it is not the slot),
-    ``way_unit_xy`` the direction of the water way (None: the straight way is clear), and the
-    ``obstacles`` for the APF (the chart's land taken out)."""
+    and the ``obstacles`` for the APF (the chart's land taken out)."""
 
     goal_xy_m: np.ndarray
     moved: bool
-    way_unit_xy: np.ndarray | None
     obstacles: Obstacles
 
 
@@ -95,13 +97,28 @@ class WaterGuide:
         return self._safe
 
     def guide(self, *, t_s: float, own_xy_m, goal_xy_m, obstacles: Obstacles) -> WaterGuidance:
-        """The module's steps 1-3 for the follower at ``own_xy_m`` whose slot is ``goal_xy_m``."""
+        """The module's steps 1 and 4 for the follower at ``own_xy_m`` whose slot is ``goal_xy_m``."""
         seen = without_charted_land(self.chart, obstacles)
         discs = sensed_objects(seen.returns_xy_m, own_xy_m=(float(own_xy_m[0]), float(own_xy_m[1])))
         goal, moved = safe_slot_xy_m(self.safe, goal_xy_m, discs_xy_m=[d.centre_xy_m for d in discs],
                                      discs_radius_m=[d.radius_m for d in discs])
-        way = self._way.direction(t_s=t_s, own_xy_m=own_xy_m, slot_xy_m=goal)
-        return WaterGuidance(goal_xy_m=goal, moved=moved, way_unit_xy=way, obstacles=seen)
+        return WaterGuidance(goal_xy_m=goal, moved=moved, obstacles=seen)
+
+    def way_unit_xy(self, *, t_s: float, own_xy_m, goal_xy_m, velocity_xy_mps) -> np.ndarray | None:
+        """Step 2: the water way's direction when the straight way to the (safe) slot or the way
+        ahead at ``velocity_xy_mps`` (m/s) is blocked; None when both are clear."""
+        if not self._way.blocked(own_xy_m=own_xy_m, slot_xy_m=goal_xy_m, velocity_xy_mps=velocity_xy_mps):
+            return None
+        return self._way.direction(t_s=t_s, own_xy_m=own_xy_m, slot_xy_m=goal_xy_m)
+
+    def keep_off_land(self, *, t_s: float, own_xy_m, goal_xy_m, velocity_xy_mps) -> np.ndarray:
+        """Step 3: the velocity (m/s), or, if its way ahead is blocked by land, the water way's
+        direction at its speed."""
+        v = np.asarray(velocity_xy_mps, dtype=float)
+        if not self._way.blocked(own_xy_m=own_xy_m, velocity_xy_mps=v):
+            return v
+        way = self._way.direction(t_s=t_s, own_xy_m=own_xy_m, slot_xy_m=goal_xy_m)
+        return v if way is None else way * float(np.hypot(*v))
 
     def safe_slot_xy_m(self, xy_m) -> np.ndarray:
         """Another vessel's slot in safe water, the chart only (for the consensus's neighbours)."""

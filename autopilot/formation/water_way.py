@@ -2,9 +2,11 @@
 too close to land goes round by water, down an arrival-time field of the slot's neighbourhood,
 instead of leaning on the APF against the coast.
 
-**When** (:func:`straight_way_clear`): the segment from the follower to its (safe) slot keeps
-at least ``hull_radius_m + margin_m`` from land (the chart's clearance,
-:func:`autopilot.navigation.planner.min_clearance_m`); if it does not, the way is blocked.
+**When** (:meth:`WaterWay.blocked`, :func:`straight_way_clear`): the segment from the follower
+to its (safe) slot, or the one its commanded velocity covers in ``ahead_s`` (the slot's own
+motion along a coast is not in the consensus's feed-forward: the velocity may point at a
+headland while the slot slides round it), passes closer than ``hull_radius_m + margin_m`` to land
+(the chart's clearance, :func:`autopilot.navigation.planner.min_clearance_m`).
 
 **The field** (:func:`way_field`): on a window of the chart around the follower and the slot
 (their bounding box grown by ``window_pad_m``, or half their distance if more), fast marching
@@ -66,9 +68,11 @@ class WaterWayParams:
     recompute_s: float = 5.0
     #: the follower steers for the point this far along the way, m
     lookahead_m: float = 60.0
+    #: the way ahead is where the commanded velocity takes the follower in this long, s
+    ahead_s: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("margin_m", "window_pad_m", "recompute_cells", "recompute_s", "lookahead_m"):
+        for name in ("margin_m", "window_pad_m", "recompute_cells", "recompute_s", "lookahead_m", "ahead_s"):
             require_positive(name, getattr(self, name))
         require(math.isfinite(self.hull_radius_m) and self.hull_radius_m >= 0.0,
                 f"hull_radius_m must be >= 0 and finite, got {self.hull_radius_m!r}")
@@ -199,13 +203,21 @@ class WaterWay:
     params: WaterWayParams = field(default_factory=WaterWayParams)
     way: WayField | None = None
 
+    def blocked(self, *, own_xy_m: ArrayLike, slot_xy_m: ArrayLike | None = None,
+                velocity_xy_mps: ArrayLike | None = None) -> bool:
+        """True if the straight way to the slot, or the way ahead at the velocity, passes within
+        ``keep_clear_m`` of land (either None: not checked)."""
+        p, own = self.params, np.asarray(own_xy_m, dtype=float).reshape(2)
+        ends = [] if slot_xy_m is None else [np.asarray(slot_xy_m, dtype=float).reshape(2)]
+        if velocity_xy_mps is not None:
+            ends.append(own + p.ahead_s * np.asarray(velocity_xy_mps, dtype=float).reshape(2))
+        return any(not straight_way_clear(self.chart, own, end, clearance_m=p.keep_clear_m) for end in ends)
+
     def direction(self, *, t_s: float, own_xy_m: ArrayLike, slot_xy_m: ArrayLike) -> np.ndarray | None:
-        """Where to steer (a unit vector, east/north) when the straight way to the slot is
-        blocked; None when it is clear (steer for the slot as before) or no water way is known."""
+        """Where to steer by water for the slot (a unit vector, east/north; the field marched
+        again as the module's docstring says); None if no water way is known or the follower
+        is at the slot."""
         p = self.params
-        if straight_way_clear(self.chart, own_xy_m, slot_xy_m, clearance_m=p.keep_clear_m):
-            self.way = None
-            return None
         f = self.way
         if (f is None or t_s - f.t_s >= p.recompute_s or not f.reaches(own_xy_m)
                 or math.dist(f.slot_xy_m, np.asarray(slot_xy_m, dtype=float)) > p.recompute_cells * self.chart.cell_m):
