@@ -48,7 +48,8 @@ def follower(chart: Chart | None) -> Follower:
 def test_a_slot_on_the_spit_goes_to_safe_water():
     chart = spit_chart()
     guide = WaterGuide(chart=chart, land_safe_m=60.0)
-    out = guide.guide(t_s=0.0, own_xy_m=(1000.0, 300.0), goal_xy_m=(300.0, 500.0), obstacles=Obstacles())
+    out = guide.guide(t_s=0.0, own_xy_m=(1000.0, 300.0), goal_xy_m=(300.0, 500.0),
+                      goal_velocity_xy_mps=(0.0, 0.0), obstacles=Obstacles())
     assert out.moved
     assert float(chart.clearance_m(out.goal_xy_m[None])[0]) >= 60.0 - 0.21 * chart.cell_m
     assert abs(out.goal_xy_m[0] - 300.0) <= 10.0  # straight off the spit (north or south)
@@ -99,7 +100,7 @@ def test_a_found_obstacle_pushes_the_slot_out():
     chart = spit_chart()
     guide = WaterGuide(chart=chart, land_safe_m=60.0)
     returns = np.array([[1000.0, 900.0], [1010.0, 900.0]])  # a 10-m object seen from the south
-    out = guide.guide(t_s=0.0, own_xy_m=(1005.0, 700.0), goal_xy_m=(1005.0, 910.0),
+    out = guide.guide(t_s=0.0, own_xy_m=(1005.0, 700.0), goal_xy_m=(1005.0, 910.0), goal_velocity_xy_mps=(0.0, 0.0),
                       obstacles=Obstacles(xy_m=returns[:1], radii_m=np.zeros(1), returns_xy_m=returns))
     assert out.moved
     # the disc: radius 5 m, centre 5 m behind the nearest return (1005 is nearer: (1000, 900)
@@ -128,3 +129,20 @@ def test_a_velocity_that_would_run_aground_is_turned_along_the_water_way():
     # heading east, clear: unchanged
     v = guide.keep_off_land(t_s=0.0, own_xy_m=(780.0, 440.0), goal_xy_m=(1000.0, 700.0), velocity_xy_mps=(6.0, 0.0))
     assert tuple(v) == (6.0, 0.0)
+
+
+def test_a_slot_sliding_along_the_coast_moves_with_it():
+    guide = WaterGuide(chart=spit_chart(), land_safe_m=60.0)
+    # a slot 20 m south of the spit moving east along it: projected 60 m off, it moves east too
+    out = guide.guide(t_s=0.0, own_xy_m=(300.0, 300.0), goal_xy_m=(300.0, 460.0), goal_velocity_xy_mps=(5.0, 0.0),
+                      obstacles=Obstacles())
+    np.testing.assert_allclose(out.goal_xy_m, (300.0, 420.0), atol=1e-3)
+    np.testing.assert_allclose(out.goal_velocity_xy_mps, (5.0, 0.0), atol=1e-3)
+    # moving north into the spit: the safe slot stays put (its velocity 0); far from land the
+    # slot's own velocity
+    out = guide.guide(t_s=0.0, own_xy_m=(300.0, 300.0), goal_xy_m=(300.0, 430.0), goal_velocity_xy_mps=(0.0, 5.0),
+                      obstacles=Obstacles())
+    np.testing.assert_allclose(out.goal_velocity_xy_mps, (0.0, 0.0), atol=1e-3)
+    out = guide.guide(t_s=0.0, own_xy_m=(300.0, 300.0), goal_xy_m=(300.0, 200.0), goal_velocity_xy_mps=(1.0, 2.0),
+                      obstacles=Obstacles())
+    assert not out.moved and tuple(out.goal_velocity_xy_mps) == (1.0, 2.0)

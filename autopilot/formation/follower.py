@@ -191,10 +191,12 @@ class Follower:
         eta = slot_offset_xy_m(slot, leader.course_rad)
         eta_rate = slot_velocity_xy_mps(slot, leader.course_rad, leader.turn_rate_radps)
         goal = leader.xy_m + eta
-        water = None if self._water is None else self._water.guide(t_s=now, own_xy_m=own, goal_xy_m=goal,
-                                                                   obstacles=obstacles)
+        water = None if self._water is None else self._water.guide(
+            t_s=now, own_xy_m=own, goal_xy_m=goal, goal_velocity_xy_mps=leader.velocity_xy_mps + eta_rate,
+            obstacles=obstacles)
         if water is not None:  # confined water: the slot in safe water, land left to the chart
             goal, eta, obstacles = water.goal_xy_m, water.goal_xy_m - leader.xy_m, water.obstacles
+            eta_rate = water.goal_velocity_xy_mps - leader.velocity_xy_mps
         gains = self._gains
         if choice.source == FormationSource.CONSENSUS:
             neighbours_xy = [leader.xy_m if j == self.leader_sysid else fresh[j].predicted_xy_m(now)

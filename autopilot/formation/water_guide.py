@@ -7,7 +7,10 @@ after the slot is known.
 1. **The safe slot** (:func:`autopilot.formation.safe_water.safe_slot_xy_m`): at least
    ``FORM_LAND_SAFE`` from land, and from the edges of the objects the follower's own sensor
    shows now (:func:`autopilot.formation.lookout.sensed_objects` of the returns the chart does
-   not explain).
+   not explain). Its velocity, fed forward to the consensus, is that of the safe slot:
+   ``(safe(x + v tau) - safe(x)) / tau`` with ``x, v`` the slot and its velocity and ``tau`` =
+   :data:`SLOT_RATE_TAU_S` (a slot sliding round a headland turns with the coast), at most
+   twice the slot's own speed.
 2. **The water way** (:class:`autopilot.formation.water_way.WaterWay`, :meth:`WaterGuide.way_unit_xy`):
    when the straight way to the safe slot, or the consensus velocity's way ahead, passes within
    the hull plus a margin of land, a unit vector along the way round.
@@ -38,15 +41,20 @@ from autopilot.navigation.chart import Chart
 #: cell's centre) is the coast the chart shows: the ray stops at the first land sample, which is
 #: on a land cell or within a quarter cell before it.
 CHARTED_RETURN_CELLS = 2.0
+#: The safe slot's velocity is its motion over this time ahead, s (a few cells at cruise speed:
+#: the projection is smooth along a coast, a cell's step where it takes the nearest safe cell).
+SLOT_RATE_TAU_S = 5.0
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class WaterGuidance:
-    """One step's guidance: ``goal_xy_m`` the safe slot (``moved`` if it is not the slot),
-    and the ``obstacles`` for the APF (the chart's land taken out)."""
+    """One step's guidance: ``goal_xy_m`` the safe slot (``moved`` if it is not the slot), its
+    velocity ``goal_velocity_xy_mps`` (m/s; the slot's when neither it nor where it is going is
+    moved), and the ``obstacles`` for the APF (the chart's land taken out)."""
 
     goal_xy_m: np.ndarray
     moved: bool
+    goal_velocity_xy_mps: np.ndarray
     obstacles: Obstacles
 
 
@@ -96,13 +104,21 @@ class WaterGuide:
             self._safe = SafeWater(chart=self.chart, clearance_m=self.land_safe_m)
         return self._safe
 
-    def guide(self, *, t_s: float, own_xy_m, goal_xy_m, obstacles: Obstacles) -> WaterGuidance:
-        """The module's steps 1 and 4 for the follower at ``own_xy_m`` whose slot is ``goal_xy_m``."""
+    def guide(self, *, t_s: float, own_xy_m, goal_xy_m, goal_velocity_xy_mps, obstacles: Obstacles) -> WaterGuidance:
+        """The module's steps 1 and 4 for the follower at ``own_xy_m`` whose slot is ``goal_xy_m``
+        moving at ``goal_velocity_xy_mps`` (m/s)."""
         seen = without_charted_land(self.chart, obstacles)
         discs = sensed_objects(seen.returns_xy_m, own_xy_m=(float(own_xy_m[0]), float(own_xy_m[1])))
-        goal, moved = safe_slot_xy_m(self.safe, goal_xy_m, discs_xy_m=[d.centre_xy_m for d in discs],
-                                     discs_radius_m=[d.radius_m for d in discs])
-        return WaterGuidance(goal_xy_m=goal, moved=moved, obstacles=seen)
+        centres, radii = [d.centre_xy_m for d in discs], [d.radius_m for d in discs]
+        goal, moved = safe_slot_xy_m(self.safe, goal_xy_m, discs_xy_m=centres, discs_radius_m=radii)
+        v = np.asarray(goal_velocity_xy_mps, dtype=float)
+        ahead, ahead_moved = safe_slot_xy_m(self.safe, np.asarray(goal_xy_m, dtype=float) + SLOT_RATE_TAU_S * v,
+                                            discs_xy_m=centres, discs_radius_m=radii)
+        if moved or ahead_moved:
+            rate = (ahead - goal) / SLOT_RATE_TAU_S
+            speed, cap = float(np.hypot(*rate)), 2.0 * float(np.hypot(*v))
+            v = rate if speed <= cap else rate * (cap / speed)
+        return WaterGuidance(goal_xy_m=goal, moved=moved, goal_velocity_xy_mps=v, obstacles=seen)
 
     def way_unit_xy(self, *, t_s: float, own_xy_m, goal_xy_m, velocity_xy_mps) -> np.ndarray | None:
         """Step 2: the water way's direction when the straight way to the (safe) slot or the way
