@@ -94,16 +94,27 @@ class SafeWater:
         ix.setflags(write=False)
         return iy, ix
 
+    def nearest_land_xy_m(self, xy_m: ArrayLike) -> np.ndarray | None:
+        """The point of the land cell nearest the point's cell that is nearest the point (the
+        nearest land, give or take a cell's step on a curved coast), local metres; None off the
+        chart or on a chart without land."""
+        chart = self.chart
+        p = np.asarray(xy_m, dtype=float).reshape(2)
+        if not chart.land.any() or not chart.contains((p[0], p[1])):
+            return None
+        iy, ix = chart.cell_of((p[0], p[1]))
+        ly, lx = (int(a[iy, ix]) for a in self.nearest_land_cell)
+        cx, cy = chart.centre_of(ly, lx)
+        half = 0.5 * chart.cell_m
+        return np.array([min(max(p[0], cx - half), cx + half), min(max(p[1], cy - half), cy + half)])
+
     def _straight_out_xy_m(self, p: np.ndarray, iy: int, ix: int) -> np.ndarray | None:
         """``p`` moved straight out from the land nearest it to ``clearance_m`` from its edge, if
         that point is safe (see the module's docstring); None if not, or ``p`` is on land."""
         chart = self.chart
         if chart.land[iy, ix]:
             return None
-        ly, lx = (int(a[iy, ix]) for a in self.nearest_land_cell)
-        cx, cy = chart.centre_of(ly, lx)
-        half = 0.5 * chart.cell_m
-        q = np.array([min(max(p[0], cx - half), cx + half), min(max(p[1], cy - half), cy + half)])
+        q = self.nearest_land_xy_m(p)
         away = p - q
         norm = float(np.hypot(*away))
         if norm <= 0.0:

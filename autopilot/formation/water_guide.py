@@ -15,8 +15,10 @@ after the slot is known.
    when the straight way to the safe slot, or the consensus velocity's way ahead, passes within
    the hull plus a margin of land, a unit vector along the way round.
 3. **Land has the last word** (:meth:`WaterGuide.keep_off_land`): a commanded velocity whose way
-   ahead passes within the hull plus the margin of land (the APF's or the peers' push) is turned
-   along the water way, at its speed.
+   ahead (at least ``lookahead_m`` of it, however slow) passes within the hull plus the margin of
+   land (the APF's or the peers' push) is turned along the water way, at its speed; and within
+   the hull plus the margin of land it has no component toward the nearest land (it slides along
+   the coast), plus ``APF_SPD_MIN`` away from it scaled by how far inside it is.
 4. **The APF's obstacles**: the chart's land and the sensor's returns on it (within
    :data:`CHARTED_RETURN_CELLS` cells of land, or off the chart, whose edge the sensor sees as a
    coast) are taken out: land is kept off by the safe slot and the water way, which know where it
@@ -127,14 +129,30 @@ class WaterGuide:
             return None
         return self._way.direction(t_s=t_s, own_xy_m=own_xy_m, slot_xy_m=goal_xy_m)
 
-    def keep_off_land(self, *, t_s: float, own_xy_m, goal_xy_m, velocity_xy_mps) -> np.ndarray:
-        """Step 3: the velocity (m/s), or, if its way ahead is blocked by land, the water way's
-        direction at its speed."""
+    def keep_off_land(self, *, t_s: float, own_xy_m, goal_xy_m, velocity_xy_mps, push_mps: float) -> np.ndarray:
+        """Step 3: the velocity (m/s) kept off land; ``push_mps`` the speed away from land at the
+        hull's radius from it (the APF's least speed)."""
         v = np.asarray(velocity_xy_mps, dtype=float)
-        if not self._way.blocked(own_xy_m=own_xy_m, velocity_xy_mps=v):
+        own = np.asarray(own_xy_m, dtype=float).reshape(2)
+        p = self.way_params
+        speed = float(np.hypot(*v))
+        ahead = v if speed * p.ahead_s >= p.lookahead_m or speed <= 0.0 else v * (p.lookahead_m / (speed * p.ahead_s))
+        if self._way.blocked(own_xy_m=own, velocity_xy_mps=ahead):
+            way = self._way.direction(t_s=t_s, own_xy_m=own, slot_xy_m=goal_xy_m)
+            v = v if way is None else way * speed
+        land = self.safe.nearest_land_xy_m(own)
+        if land is None:
             return v
-        way = self._way.direction(t_s=t_s, own_xy_m=own_xy_m, slot_xy_m=goal_xy_m)
-        return v if way is None else way * float(np.hypot(*v))
+        away = own - land
+        clearance = float(np.hypot(*away))
+        if clearance >= p.keep_clear_m or clearance <= 0.0:
+            return v
+        n = away / clearance
+        closing = float(v @ n)
+        if closing < 0.0:
+            v = v - closing * n
+        inside = min((p.keep_clear_m - clearance) / p.margin_m, 1.0)
+        return v + push_mps * inside * n
 
     def safe_slot_xy_m(self, xy_m) -> np.ndarray:
         """Another vessel's slot in safe water, the chart only (for the consensus's neighbours)."""
