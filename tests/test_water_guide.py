@@ -125,16 +125,16 @@ def test_a_velocity_that_would_run_aground_is_turned_along_the_water_way():
     guide = WaterGuide(chart=spit_chart(), land_safe_m=60.0)
     # south of the spit's tip heading north at 6 m/s: aground within 10 s
     v = guide.keep_off_land(t_s=0.0, own_xy_m=(780.0, 440.0), goal_xy_m=(1000.0, 700.0), velocity_xy_mps=(0.0, 6.0),
-                            push_mps=2.0)
+                            moving_xy_mps=(0.0, 0.0), push_mps=2.0)
     assert math.hypot(*v) == pytest.approx(6.0)
     assert v[0] > 0.5 * 6.0  # round the tip, east
     # heading east, clear: unchanged
     v = guide.keep_off_land(t_s=0.0, own_xy_m=(780.0, 440.0), goal_xy_m=(1000.0, 700.0), velocity_xy_mps=(6.0, 0.0),
-                            push_mps=2.0)
+                            moving_xy_mps=(0.0, 0.0), push_mps=2.0)
     assert tuple(v) == (6.0, 0.0)
     # slow, 50 m off the spit heading for it: the way ahead is at least the look-ahead (60 m)
     v = guide.keep_off_land(t_s=0.0, own_xy_m=(400.0, 430.0), goal_xy_m=(300.0, 300.0), velocity_xy_mps=(0.0, 2.0),
-                            push_mps=2.0)
+                            moving_xy_mps=(0.0, 0.0), push_mps=2.0)
     assert v[1] < 1.0
 
 
@@ -142,7 +142,7 @@ def test_within_the_margin_of_land_nothing_closes_on_it():
     guide = WaterGuide(chart=spit_chart(), land_safe_m=60.0)
     # 17.5 m south of the spit's face (y = 480 m): half-way into the margin (37.5 m)
     v = guide.keep_off_land(t_s=0.0, own_xy_m=(400.0, 462.5), goal_xy_m=(400.0, 470.0), velocity_xy_mps=(3.0, 4.0),
-                            push_mps=2.0)
+                            moving_xy_mps=(0.0, 0.0), push_mps=2.0)
     # the northward part goes; pushed south at 2 m/s * 20/30; the slot north of it is no way to go
     assert v[1] == pytest.approx(-2.0 * 20.0 / 30.0, abs=0.5)
 
@@ -162,3 +162,14 @@ def test_a_slot_sliding_along_the_coast_moves_with_it():
     out = guide.guide(t_s=0.0, own_xy_m=(300.0, 300.0), goal_xy_m=(300.0, 200.0), goal_velocity_xy_mps=(1.0, 2.0),
                       obstacles=Obstacles())
     assert not out.moved and tuple(out.goal_velocity_xy_mps) == (1.0, 2.0)
+
+
+def test_a_vessel_carrying_its_way_toward_land_turns_slowly():
+    guide = WaterGuide(chart=spit_chart(), land_safe_m=60.0)
+    # 80 m south of the spit, still moving north at 6 m/s while told to go east at 8 m/s
+    v = guide.keep_off_land(t_s=0.0, own_xy_m=(400.0, 400.0), goal_xy_m=(900.0, 300.0), velocity_xy_mps=(8.0, 0.0),
+                            moving_xy_mps=(0.0, 6.0), push_mps=2.0)
+    np.testing.assert_allclose(v, (2.0, 0.0))
+    v = guide.keep_off_land(t_s=0.0, own_xy_m=(400.0, 400.0), goal_xy_m=(900.0, 300.0), velocity_xy_mps=(8.0, 0.0),
+                            moving_xy_mps=(6.0, 0.0), push_mps=2.0)
+    np.testing.assert_allclose(v, (8.0, 0.0))

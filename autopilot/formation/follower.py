@@ -239,7 +239,7 @@ class Follower:
         velocity = saturate_velocity_mps(velocity, gains.max_speed_mps)
         if water is not None:  # nothing pushes it aground
             velocity = self._water.keep_off_land(t_s=now, own_xy_m=own, goal_xy_m=goal, velocity_xy_mps=velocity,
-                                                 push_mps=self._apf.min_speed_mps)
+                                                 moving_xy_mps=nav.vel_xy_mps, push_mps=self._apf.min_speed_mps)
         course, speed = velocity_to_setpoints(velocity, fallback_course_rad=nav.course_rad,
                                               still_below_mps=gains.still_below_mps)
         return FollowOutput(setpoint=Setpoint(course_rad=course, speed_mps=speed), velocity_xy_mps=velocity,

@@ -18,7 +18,10 @@ after the slot is known.
    ahead (at least ``lookahead_m`` of it, however slow) passes within the hull plus the margin of
    land (the APF's or the peers' push) is turned along the water way, at its speed; and within
    the hull plus the margin of land it has no component toward the nearest land (it slides along
-   the coast), plus ``APF_SPD_MIN`` away from it scaled by how far inside it is.
+   the coast), plus ``APF_SPD_MIN`` away from it scaled by how far inside it is. While the
+   vessel's own motion (its velocity over ground, which lags the command in a turn) heads within
+   that of land, the commanded speed is at most ``APF_SPD_MIN``, so that it turns tightly
+   instead of carrying its way onto the coast.
 4. **The APF's obstacles**: the chart's land and the sensor's returns on it (within
    :data:`CHARTED_RETURN_CELLS` cells of land, or off the chart, whose edge the sensor sees as a
    coast) are taken out: land is kept off by the safe slot and the water way, which know where it
@@ -129,17 +132,20 @@ class WaterGuide:
             return None
         return self._way.direction(t_s=t_s, own_xy_m=own_xy_m, slot_xy_m=goal_xy_m)
 
-    def keep_off_land(self, *, t_s: float, own_xy_m, goal_xy_m, velocity_xy_mps, push_mps: float) -> np.ndarray:
-        """Step 3: the velocity (m/s) kept off land; ``push_mps`` the speed away from land at the
-        hull's radius from it (the APF's least speed)."""
+    def keep_off_land(self, *, t_s: float, own_xy_m, goal_xy_m, velocity_xy_mps, moving_xy_mps,
+                      push_mps: float) -> np.ndarray:
+        """Step 3: the commanded velocity (m/s) kept off land; ``moving_xy_mps`` the vessel's
+        velocity over ground now, ``push_mps`` the speed away from land at the hull's radius
+        from it and the speed to turn at (the APF's least speed)."""
         v = np.asarray(velocity_xy_mps, dtype=float)
         own = np.asarray(own_xy_m, dtype=float).reshape(2)
         p = self.way_params
         speed = float(np.hypot(*v))
-        ahead = v if speed * p.ahead_s >= p.lookahead_m or speed <= 0.0 else v * (p.lookahead_m / (speed * p.ahead_s))
-        if self._way.blocked(own_xy_m=own, velocity_xy_mps=ahead):
+        if self._way.blocked(own_xy_m=own, velocity_xy_mps=self._ahead(v)):
             way = self._way.direction(t_s=t_s, own_xy_m=own, slot_xy_m=goal_xy_m)
             v = v if way is None else way * speed
+        if speed > push_mps and self._way.blocked(own_xy_m=own, velocity_xy_mps=self._ahead(moving_xy_mps)):
+            v = v * (push_mps / speed)
         land = self.safe.nearest_land_xy_m(own)
         if land is None:
             return v
@@ -153,6 +159,14 @@ class WaterGuide:
             v = v - closing * n
         inside = min((p.keep_clear_m - clearance) / p.margin_m, 1.0)
         return v + push_mps * inside * n
+
+    def _ahead(self, velocity_xy_mps) -> np.ndarray:
+        """The velocity whose ``ahead_s`` is the way ahead: itself, or stretched to cover at
+        least ``lookahead_m`` however slow."""
+        p = self.way_params
+        v = np.asarray(velocity_xy_mps, dtype=float)
+        speed = float(np.hypot(*v))
+        return v if speed * p.ahead_s >= p.lookahead_m or speed <= 0.0 else v * (p.lookahead_m / (speed * p.ahead_s))
 
     def safe_slot_xy_m(self, xy_m) -> np.ndarray:
         """Another vessel's slot in safe water, the chart only (for the consensus's neighbours)."""
