@@ -112,7 +112,7 @@ from autopilot.scenario import Scenario
 from autopilot.vessel.core import CoreOutput, Link, PeerId, PlanJob, To, VesselCore
 from autopilot.vessel.persist import MemoryStore
 from autopilot.vessel.link_signing import LINK_IDS
-from autopilot.vessel.params import params_for_vessel
+from autopilot.vessel.params import params_for_vessel, slot_land_safe_m
 from sim.lockstep import SIM_COMPID, SIM_SYSID
 from sim.formation_shape import overhear_shape
 from sim.radio import Radio
@@ -426,9 +426,10 @@ class InProcessFleet:
     def __init__(self, scenario: Scenario, *, params: Mapping[str, float] | None = None,
                  record_interval_s: float = 1.0, gcs_params: GcsParams = GcsParams(),
                  signing_key: bytes | None = None) -> None:
-        params_for_vessel(scenario, overrides=params)  # a bad name or value: ParamError now, not a warning later
+        # a bad name or value: ParamError now, not a warning later
+        in_force = params_for_vessel(scenario, overrides=params)
         self.scenario = scenario
-        self.world = World(scenario)
+        self.world = World(scenario, slot_land_safe_m=slot_land_safe_m(in_force))
         self.sysids = self.world.sysids
         self.leader = scenario.leader.sysid
         self.cores = {s: VesselCore(scenario=scenario, sysid=s, store=MemoryStore(params=dict(params or {})),

@@ -42,6 +42,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from autopilot.formation.safe_water import SafeWater, safe_slot_xy_m
 from autopilot.formation.slots import OPEN_WATER, FormationShape, shaped_slots_fwd_stbd_m, slot_offset_xy_m
 from autopilot.state import NavState
 from autopilot.scenario import Scenario
@@ -80,8 +81,13 @@ class World:
         sensor_params: RangeSensorParams | None = None,
         step_s: float | None = None,
         seed: int | None = None,
+        slot_land_safe_m: float | None = None,
     ) -> None:
         self.scenario = scenario
+        # the followers move a slot that falls within FORM_LAND_SAFE of land to safe water, and the
+        # ground truth measures them against the same point (None: the slots as they are)
+        self._safe_water = (None if slot_land_safe_m is None or not scenario.chart.land.any()
+                            else SafeWater(chart=scenario.chart, clearance_m=float(slot_land_safe_m)))
         self.params = vessel_params or VesselParams()
         self.sensor = sensor_params or RangeSensorParams(range_m=scenario.sensing.range_m)
         self.step_s = float(step_s if step_s is not None else scenario.sim.step_s)
@@ -231,12 +237,13 @@ class World:
         return errors
 
     def _safe_slot_xy_m(self, slot_xy_m: tuple[float, float]) -> tuple[float, float]:
-        """A slot where the followers are sent: moved to the nearest point at least the
-        scenario's FORM_LAND_SAFE from land, as the followers move their own goals."""
-        # MERGE (WATER): project here with autopilot.formation.safe_water.safe_slot_xy_m (a
-        # SafeWater of the scenario's chart and FORM_LAND_SAFE, its [params] value or the
-        # default, built once in __init__; no discs): until then the shaped slot as it is.
-        return slot_xy_m
+        """A slot where the followers are sent: moved to the nearest point at least
+        ``slot_land_safe_m`` (the scenario's FORM_LAND_SAFE) from land, as the followers move their
+        own goals (:func:`autopilot.formation.safe_water.safe_slot_xy_m`, with the chart's land only)."""
+        if self._safe_water is None:
+            return slot_xy_m
+        xy, _ = safe_slot_xy_m(self._safe_water, slot_xy_m)
+        return float(xy[0]), float(xy[1])
 
     def trajectory_rows(self, modes: Mapping[int, str], navs: Mapping[int, NavState] | None = None) -> list[tuple]:
         """One row per vessel now, in :data:`TRAJECTORY_COLUMNS` order (slot error ``None``

@@ -45,7 +45,8 @@ FORBIDDEN = {
 
 #: What ``sim`` may import of ``autopilot``: module names, or prefixes ending in "." for packages.
 SIM_ALLOWED = ("autopilot.mavlink.", "autopilot.state", "autopilot.units", "autopilot.geo", "autopilot.scenario",
-               "autopilot.ports", "autopilot.navigation.chart", "autopilot.formation.slots")
+               "autopilot.ports", "autopilot.navigation.chart", "autopilot.formation.slots",
+               "autopilot.formation.safe_water")
 #: The one module of ``sim`` that links more: the in-process fleet (sim/inprocess.py) puts every
 #: vessel's real core (autopilot.vessel.core) and the ground station's part of ``fleetpilot run``
 #: (autopilot.ground.*) where the processes would be, in one process, for tests and sweeps. It is a

@@ -85,6 +85,7 @@ def main(args: argparse.Namespace) -> int:
     from sim.lockstep import LockstepParams, LockstepSimulator
     from sim.sensors import RangeSensorParams
     from sim.world import World
+    from autopilot.vessel.params import params_for_vessel, slot_land_safe_m
 
     scenario = load_scenario(args.scenario)
     try:
@@ -95,10 +96,11 @@ def main(args: argparse.Namespace) -> int:
             hold_until_released=args.hold, hold_at_end=args.hold_at_end,
         )
         sensor = RangeSensorParams(range_m=scenario.sensing.range_m, noise_std_m=args.range_noise_m)
+        land_safe_m = slot_land_safe_m(params_for_vessel(scenario))
     except ValueError as exc:
         raise BadInput(str(exc)) from None
     out_dir = args.out or Path("runs") / f"sim-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    world = World(scenario, sensor_params=sensor)
+    world = World(scenario, sensor_params=sensor, slot_land_safe_m=land_safe_m)
 
     async def run() -> None:
         stop = asyncio.Event()

@@ -19,6 +19,12 @@ Per navigation state (:meth:`Follower.step`), at the state's simulation time ``t
    :func:`autopilot.formation.slots.shaped_slot_fwd_stbd_m`; its neighbours' slots too), and its rate
    eta_i' (:func:`autopilot.formation.slots.shaped_slot_velocity_xy_mps`: the turn's swing plus the
    shape's own change).
+   On a chart with land (:class:`autopilot.formation.water_guide.WaterGuide`) the slot, and the
+   neighbours', goes to safe water (``FORM_LAND_SAFE`` from land and found obstacles); when the
+   straight way to it (or the consensus velocity's way ahead) is blocked by land, the velocity
+   follows the water way (an FMM field of the slot's neighbourhood) at the consensus speed, and so
+   does a final velocity whose way ahead is blocked; land is left out of the APF, which keeps to
+   the obstacles the chart does not show.
 4. **Consensus** (paper eq. 22-23, :func:`autopilot.formation.consensus.consensus_velocity_mps`):
    ``v = v_L + eta_i' - k sum_j ((x_i - eta_i) - (x_j - eta_j))`` over the fresh neighbours.
 5. **Avoidance** (paper sec. IV, :func:`autopilot.formation.avoidance.step_avoidance`) with the slot as
@@ -56,9 +62,11 @@ from autopilot.formation.events import FormationChoice, FormationEvent, Formatio
 from autopilot.formation.shape_track import ShapeTrack
 from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, least_slot_separation_m,
                                        shaped_slot_fwd_stbd_m, shaped_slot_velocity_xy_mps, slot_offset_xy_m)
+from autopilot.formation.water_guide import WaterGuide
 from autopilot.geo import wrap_pi
 from autopilot.state import NavState
 from autopilot.formation.lookout import Obstacles
+from autopilot.navigation.chart import Chart
 from autopilot.navigation.setpoint import Setpoint
 from autopilot.scenario import ParamValues
 from autopilot.formation.peers import PeerState, PeerTable
@@ -114,6 +122,9 @@ class Follower:
     column_slots_fwd_stbd_m: Mapping[int, tuple[float, float]] | None = None
     #: the shape the leader commands, as heard (FORM_SCL / FORM_COL)
     shape_track: ShapeTrack = field(default_factory=ShapeTrack)
+    #: the chart (None or no land: open water, nothing for the water guide to do)
+    chart: Chart | None = None
+    _water: WaterGuide | None = None
     _gains: FormationGains = field(init=False)
     _apf: ApfParams = field(init=False)
     _peer: PeerRepulsionParams = field(init=False)
@@ -127,6 +138,8 @@ class Follower:
         if self.column_slots_fwd_stbd_m is None:
             spacing = min(math.hypot(*v) for v in self.slots_fwd_stbd_m.values())
             self.column_slots_fwd_stbd_m = column_slots_fwd_stbd_m(self.slots_fwd_stbd_m, spacing_m=spacing)
+        if self.chart is not None and self.chart.land.any():
+            self._water = WaterGuide(chart=self.chart, land_safe_m=self.params["FORM_LAND_SAFE"])
         self.set_params(self.params)
 
     def shaped_slot_fwd_stbd_m(self, sysid: int, shape: FormationShape) -> tuple[float, float]:
@@ -144,6 +157,8 @@ class Follower:
         self._gains = FormationGains.from_params(params)
         self._apf = ApfParams.from_params(params)
         self._peer = PeerRepulsionParams.from_params(params)
+        if self._water is not None:
+            self._water.set_land_safe(params["FORM_LAND_SAFE"])
 
     def set_leader_route(self, route_xy_m: Sequence[Point]) -> None:
         """The route the leader sent (its planned waypoints, its position when it planned first)."""
@@ -205,6 +220,13 @@ class Follower:
                                                self.column_slots_fwd_stbd_m[self.sysid], shape, leader.course_rad,
                                                leader.turn_rate_radps)
         goal = leader.xy_m + eta
+        # FORM_ADAPT = 0: the open-water follower of the paper, land in its APF (as before issue 13)
+        water = None if self._water is None or not self.params["FORM_ADAPT"] else self._water.guide(
+            t_s=now, own_xy_m=own, goal_xy_m=goal, goal_velocity_xy_mps=leader.velocity_xy_mps + eta_rate,
+            obstacles=obstacles)
+        if water is not None:  # confined water: the slot in safe water, land left to the chart
+            goal, eta, obstacles = water.goal_xy_m, water.goal_xy_m - leader.xy_m, water.obstacles
+            eta_rate = water.goal_velocity_xy_mps - leader.velocity_xy_mps
         gains = self._gains
         if choice.source == FormationSource.CONSENSUS:
             neighbours_xy = [leader.xy_m if j == self.leader_sysid else fresh[j].predicted_xy_m(now)
@@ -212,6 +234,9 @@ class Follower:
             neighbours_eta = [np.zeros(2) if j == self.leader_sysid
                               else slot_offset_xy_m(self.shaped_slot_fwd_stbd_m(j, shape), leader.course_rad)
                               for j in choice.neighbours]
+            if water is not None:  # their slots in safe water too
+                neighbours_eta = [e if not e.any() else self._water.safe_slot_xy_m(leader.xy_m + e) - leader.xy_m
+                                  for e in neighbours_eta]
             velocity = consensus_velocity_mps(
                 own_xy_m=own, own_slot_xy_m=eta, neighbours_xy_m=neighbours_xy, neighbours_slot_xy_m=neighbours_eta,
                 leader_velocity_xy_mps=leader.velocity_xy_mps, own_slot_velocity_xy_mps=eta_rate,
@@ -222,10 +247,18 @@ class Follower:
                 leader_velocity_xy_mps=leader.velocity_xy_mps, own_slot_velocity_xy_mps=eta_rate,
                 gain_per_s=gains.consensus_gain_per_s, max_speed_mps=gains.max_speed_mps)
 
+        apf_goal, goal_velocity = goal, leader.velocity_xy_mps + eta_rate
+        way = None if water is None else self._water.way_unit_xy(t_s=now, own_xy_m=own, goal_xy_m=goal,
+                                                                 velocity_xy_mps=velocity)
+        if way is not None:
+            # the way is blocked by land: along the water way at the consensus speed (enough to make
+            # way); the APF, for the obstacles, is drawn along it too
+            velocity = way * max(float(np.hypot(*velocity)), self._apf.min_speed_mps)
+            apf_goal, goal_velocity = own + way * self._water.way_params.lookahead_m, velocity
         self.avoidance, command, avoid_events = step_avoidance(
-            self.avoidance, t_s=now, pos_xy_m=own, vel_xy_mps=nav.vel_xy_mps, goal_xy_m=goal,
+            self.avoidance, t_s=now, pos_xy_m=own, vel_xy_mps=nav.vel_xy_mps, goal_xy_m=apf_goal,
             obstacles_xy_m=obstacles.xy_m, obstacle_radii_m=obstacles.radii_m, params=self._apf,
-            goal_velocity_xy_mps=leader.velocity_xy_mps + eta_rate)
+            goal_velocity_xy_mps=goal_velocity)
         if command is not None:
             velocity = command.velocity_xy_mps
         events += avoid_events
@@ -234,6 +267,9 @@ class Follower:
             velocity = velocity + peer_repulsion(own, [p.predicted_xy_m(now) for p in fresh.values()],
                                                  params=self._peer_under(shape))
         velocity = saturate_velocity_mps(velocity, gains.max_speed_mps)
+        if water is not None:  # nothing pushes it aground
+            velocity = self._water.keep_off_land(t_s=now, own_xy_m=own, goal_xy_m=goal, velocity_xy_mps=velocity,
+                                                 moving_xy_mps=nav.vel_xy_mps, push_mps=self._apf.min_speed_mps)
         course, speed = velocity_to_setpoints(velocity, fallback_course_rad=nav.course_rad,
                                               still_below_mps=gains.still_below_mps)
         return FollowOutput(setpoint=Setpoint(course_rad=course, speed_mps=speed), velocity_xy_mps=velocity,

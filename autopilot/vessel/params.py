@@ -354,3 +354,10 @@ def params_for_vessel(scenario: Scenario, *, overrides: Mapping[str, float] | No
     if overrides:
         params = params.with_values(overrides)
     return params
+
+
+def slot_land_safe_m(params: Mapping[str, float]) -> float | None:
+    """How far from land the followers keep their slots (FORM_LAND_SAFE, m), or None when they
+    do not adapt to the water (FORM_ADAPT = 0): what the simulator's ground truth measures the
+    slot errors against (:class:`sim.world.World`'s ``slot_land_safe_m``)."""
+    return float(params["FORM_LAND_SAFE"]) if params["FORM_ADAPT"] else None
