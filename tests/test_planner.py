@@ -133,7 +133,7 @@ def test_fms_runs_near_the_channel_centre_line_and_fmm_does_not():
     fmm = plan_route(chart, start_xy_m=start, goal_xy_m=goal, method="fmm")
 
     def offsets_in_channel(route):
-        pts = planner._sample_polyline(route.waypoints_xy_m, 1.0)
+        pts = planner.sample_polyline_m(route.waypoints_xy_m, 1.0)
         inside = (pts[:, 1] > 450.0) & (pts[:, 1] < 750.0)  # the channel less 5 cells each end
         return np.abs(pts[inside, 0] - 600.0)
 

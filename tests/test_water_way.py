@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autopilot.formation.water_way import (
     WaterWay, WaterWayParams, straight_way_clear, way_direction, way_field, way_path_xy_m, way_speed_map,
@@ -157,3 +159,15 @@ def test_the_field_is_marched_again_only_when_the_slot_moves_or_it_is_old():
 def test_params_are_validated(kwargs):
     with pytest.raises(ValueError):
         WaterWayParams(**kwargs)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(0.0, 1400.0), st.floats(0.0, 1000.0), st.floats(0.0, 1400.0), st.floats(0.0, 1000.0),
+       st.floats(0.0, 120.0))
+def test_the_straight_way_predicate_is_the_least_clearance_against_the_threshold(x0, y0, x1, y1, clearance_m):
+    from autopilot.navigation.planner import min_clearance_m
+
+    chart = peninsula_chart()
+    pts = np.array([[x0, y0], [x1, y1]])
+    assert straight_way_clear(chart, pts[0], pts[1], clearance_m=clearance_m) == (
+        min_clearance_m(chart, pts) >= clearance_m)

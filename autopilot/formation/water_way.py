@@ -43,7 +43,8 @@ from numpy.typing import ArrayLike
 from autopilot.formation.vectors import require, require_positive
 from autopilot.navigation.chart import Chart
 from autopilot.navigation.descent import descend
-from autopilot.navigation.planner import DESCENT_STEP_CELLS, _march, min_clearance_m
+from autopilot.navigation.planner import (CLEARANCE_SAMPLE_CELLS, DESCENT_STEP_CELLS, _march, cells_of, clearance_near_m,
+                                         sample_polyline_m)
 
 #: Least speed-map value on water (within the hull's radius of land), dimensionless: a way
 #: through such water costs 1 / SPEED_FLOOR times free water, so it is taken only if no other is.
@@ -116,7 +117,16 @@ def straight_way_clear(chart: Chart, from_xy_m: ArrayLike, to_xy_m: ArrayLike, *
     if not chart.land.any():
         return True
     pts = np.array([np.asarray(from_xy_m, dtype=float).reshape(2), np.asarray(to_xy_m, dtype=float).reshape(2)])
-    return min_clearance_m(chart, pts) >= clearance_m
+    # a predicate, not the least clearance: only samples whose distance-field lower bound
+    # (EDT - sqrt(2) cells) is below the threshold are measured, and only within it (the exact
+    # least clearance of a long clear way costs milliseconds, many times per step)
+    samples = sample_polyline_m(pts, CLEARANCE_SAMPLE_CELLS * chart.cell_m)
+    iy, ix = cells_of(chart, samples)
+    lower_m = chart.distance_to_land_m[iy, ix] - math.sqrt(2.0) * chart.cell_m
+    close = samples[lower_m < clearance_m]
+    if not len(close):
+        return True
+    return bool(clearance_near_m(chart, close, within_m=clearance_m).min() >= clearance_m)
 
 
 def way_speed_map(distance_to_land_m: np.ndarray, *, cell_m: float, params: WaterWayParams) -> np.ndarray:

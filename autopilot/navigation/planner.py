@@ -249,9 +249,9 @@ def min_clearance_m(chart: Chart, points_xy_m: np.ndarray) -> float:
     """
     if not chart.land.any():
         return math.inf
-    samples = _sample_polyline(np.asarray(points_xy_m, dtype=float).reshape(-1, 2),
+    samples = sample_polyline_m(np.asarray(points_xy_m, dtype=float).reshape(-1, 2),
                                CLEARANCE_SAMPLE_CELLS * chart.cell_m)
-    iy, ix = _cells_of(chart, samples)
+    iy, ix = cells_of(chart, samples)
     d = chart.distance_to_land_m[iy, ix]
     least_upper_m = float((d + (0.5 * _SQRT2 - 0.5) * chart.cell_m).min())
     candidates = samples[d - _SQRT2 * chart.cell_m <= least_upper_m]
@@ -275,7 +275,7 @@ def clearance_near_m(chart: Chart, points_xy_m: np.ndarray, *, within_m: float) 
     chunk = max(1, 200_000 // len(offsets) ** 2)
     for s in range(0, len(pts), chunk):
         p = pts[s:s + chunk]
-        iy, ix = _cells_of(chart, p)
+        iy, ix = cells_of(chart, p)
         wy, wx = iy[:, None] + offsets, ix[:, None] + offsets  # (n, w) window rows and columns
         inside_y, inside_x = (wy >= 0) & (wy < ny), (wx >= 0) & (wx < nx)
         land = chart.land[np.clip(wy, 0, ny - 1)[:, :, None], np.clip(wx, 0, nx - 1)[:, None, :]]
@@ -350,7 +350,7 @@ def _to_xy(chart: Chart, uv: np.ndarray) -> np.ndarray:
     return np.column_stack((x0 + (uv[:, 0] + 0.5) * chart.cell_m, y0 + (uv[:, 1] + 0.5) * chart.cell_m))
 
 
-def _cells_of(chart: Chart, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def cells_of(chart: Chart, xy_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(iy, ix) of the cells holding points (N x 2, metres), clipped onto the grid."""
     ny, nx = chart.shape
     x0, y0 = chart.origin_xy_m
@@ -364,7 +364,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _sample_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
+def sample_polyline_m(points: np.ndarray, spacing: float) -> np.ndarray:
     """The vertices of a polyline and points between them at most ``spacing`` apart."""
     if len(points) < 2:
         return points
