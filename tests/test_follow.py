@@ -255,6 +255,21 @@ def _returns_of_disc(own, centre, radius, n=9):
     return centre + radius * np.column_stack((np.sin(angles), np.cos(angles)))
 
 
+def test_the_leader_marks_no_obstacle_on_the_coast_its_chart_shows():
+    from autopilot.formation.lookout import Obstacles
+
+    land = np.zeros((100, 100), dtype=bool)
+    land[:, 60:] = True  # land east of x = 600 m
+    leader = Leader(chart=Chart(land=land, cell_m=10.0), slots_fwd_stbd_m=SLOTS, tolerance_m=20.0,
+                    params=Params.defaults())
+    nav = _nav(100.0, (450.0, 500.0))
+    coast = np.column_stack((np.full(9, 600.0), np.linspace(400.0, 600.0, 9)))  # the sensor sees the coast
+    boat = _returns_of_disc(nav.xy_m, (350.0, 650.0), 20.0)  # and a boat in the water
+    marks = leader.look(nav=nav, obstacles=Obstacles(returns_xy_m=np.vstack((coast, boat))),
+                        route_xy_m=[(450.0, 0.0), (450.0, 990.0)], segment_index=0)
+    assert len(marks) == 1 and math.dist(marks[0].centre_xy_m, (350.0, 650.0)) < 25.0
+
+
 def test_the_leader_replans_only_for_an_obstacle_that_threatens_its_route():
     from autopilot.formation.lookout import Obstacles
 

@@ -12,7 +12,8 @@ import pytest
 from autopilot.formation.follower import Follower
 from autopilot.formation.lookout import Obstacles
 from autopilot.formation.peers import PeerState, PeerTable
-from autopilot.formation.water_guide import WaterGuide, charted, without_charted_land
+from autopilot.formation.lookout import charted, without_charted_land
+from autopilot.formation.water_guide import WaterGuide
 from autopilot.navigation.chart import Chart
 from autopilot.state import NavState
 from autopilot.vessel.params import Params

@@ -44,7 +44,7 @@ from autopilot.formation.shape_schedule import ShapeParams, ShapeSchedule
 from autopilot.state import NavState
 from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, shaped_slot_fwd_stbd_m,
                                        slot_offset_xy_m)
-from autopilot.formation.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, sensed_objects
+from autopilot.formation.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, charted, sensed_objects
 from autopilot.scenario import ParamValues
 from autopilot.formation.peers import PeerTable
 
@@ -136,13 +136,16 @@ class Leader:
 
     def look(self, *, nav: NavState, obstacles: Obstacles, route_xy_m: Sequence[Point] | None,
              segment_index: int) -> tuple[MarkedObstacle, ...]:
-        """Mark on :attr:`chart` every object the sensor shows that is not on it yet; returns
+        """Mark on :attr:`chart` every object the sensor shows that is not on it yet (a return the
+        chart explains, within two cells of its land or off it, is the coast, not an object); returns
         the new marks (a ``threat`` one asks for a re-plan: the route ahead, from the
         leader's position through vertex ``segment_index + 1`` on, passes within ``RPL_DIST``
         of its edge)."""
-        if len(obstacles.returns_xy_m) == 0:
+        # the coast the chart shows is no obstacle to mark: in a strait every return is of it
+        returns = obstacles.returns_xy_m[~charted(self.chart, obstacles.returns_xy_m)]
+        if len(returns) == 0:
             return ()
-        new = [o for o in sensed_objects(obstacles.returns_xy_m, own_xy_m=nav.xy_m) if not self._known(o)]
+        new = [o for o in sensed_objects(returns, own_xy_m=nav.xy_m) if not self._known(o)]
         if not new:
             return ()
         within_m = self.params["RPL_DIST"]

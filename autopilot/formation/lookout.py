@@ -204,3 +204,30 @@ def sensed_objects(returns_xy_m: np.ndarray, *, own_xy_m: tuple[float, float]) -
         out.append(SensedObject(nearest_xy_m=(float(nearest[0]), float(nearest[1])),
                                 centre_xy_m=(float(centre[0]), float(centre[1])), radius_m=radius))
     return sorted(out, key=lambda o: math.dist(o.nearest_xy_m, own_xy_m))
+#: A sensor return this close to land (its cell's centre within this many cells of a land
+#: cell's centre) is the coast the chart shows: the ray stops at the first land sample, which is
+#: on a land cell or within a quarter cell before it.
+CHARTED_RETURN_CELLS = 2.0
+
+
+def charted(chart: Chart, points_xy_m: np.ndarray) -> np.ndarray:
+    """True for each point (N x 2) off the chart or within :data:`CHARTED_RETURN_CELLS` of land."""
+    pts = np.asarray(points_xy_m, dtype=float).reshape(-1, 2)
+    ny, nx = chart.shape
+    x0, y0 = chart.origin_xy_m
+    ix = np.floor((pts[:, 0] - x0) / chart.cell_m).astype(np.intp)
+    iy = np.floor((pts[:, 1] - y0) / chart.cell_m).astype(np.intp)
+    on = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    near = np.ones(len(pts), dtype=bool)
+    near[on] = chart.distance_to_land_m[iy[on], ix[on]] <= CHARTED_RETURN_CELLS * chart.cell_m
+    return near
+
+
+def without_charted_land(chart: Chart, obstacles: Obstacles) -> Obstacles:
+    """The obstacles (and returns) the chart does not explain (:func:`charted`)."""
+    keep = ~charted(chart, obstacles.xy_m)
+    returns = obstacles.returns_xy_m
+    return Obstacles(xy_m=obstacles.xy_m[keep], radii_m=obstacles.radii_m[keep],
+                     returns_xy_m=returns[~charted(chart, returns)], scan_fresh=obstacles.scan_fresh)
+
+

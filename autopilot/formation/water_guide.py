@@ -37,15 +37,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.formation.lookout import Obstacles, sensed_objects
+from autopilot.formation.lookout import Obstacles, charted, sensed_objects, without_charted_land
 from autopilot.formation.safe_water import SafeWater, safe_slot_xy_m
 from autopilot.formation.water_way import WaterWay, WaterWayParams
 from autopilot.navigation.chart import Chart
-
-#: A sensor return this close to land (its cell's centre within this many cells of a land
-#: cell's centre) is the coast the chart shows: the ray stops at the first land sample, which is
-#: on a land cell or within a quarter cell before it.
-CHARTED_RETURN_CELLS = 2.0
 #: The safe slot's velocity is its motion over this time ahead, s (a few cells at cruise speed:
 #: the projection is smooth along a coast, a cell's step where it takes the nearest safe cell).
 SLOT_RATE_TAU_S = 5.0
@@ -61,27 +56,6 @@ class WaterGuidance:
     moved: bool
     goal_velocity_xy_mps: np.ndarray
     obstacles: Obstacles
-
-
-def charted(chart: Chart, points_xy_m: np.ndarray) -> np.ndarray:
-    """True for each point (N x 2) off the chart or within :data:`CHARTED_RETURN_CELLS` of land."""
-    pts = np.asarray(points_xy_m, dtype=float).reshape(-1, 2)
-    ny, nx = chart.shape
-    x0, y0 = chart.origin_xy_m
-    ix = np.floor((pts[:, 0] - x0) / chart.cell_m).astype(np.intp)
-    iy = np.floor((pts[:, 1] - y0) / chart.cell_m).astype(np.intp)
-    on = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-    near = np.ones(len(pts), dtype=bool)
-    near[on] = chart.distance_to_land_m[iy[on], ix[on]] <= CHARTED_RETURN_CELLS * chart.cell_m
-    return near
-
-
-def without_charted_land(chart: Chart, obstacles: Obstacles) -> Obstacles:
-    """The obstacles (and returns) the chart does not explain (:func:`charted`)."""
-    keep = ~charted(chart, obstacles.xy_m)
-    returns = obstacles.returns_xy_m
-    return Obstacles(xy_m=obstacles.xy_m[keep], radii_m=obstacles.radii_m[keep],
-                     returns_xy_m=returns[~charted(chart, returns)], scan_fresh=obstacles.scan_fresh)
 
 
 @dataclass(kw_only=True)
