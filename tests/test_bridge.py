@@ -749,12 +749,19 @@ def test_outbox_drops_the_oldest_state_counts_it_and_sends_events_first():
     ("avoidance left after 40 s", "avoidance_left"),
     ("VOBST x=1 y=2", "virtual_obstacle"),
     ("virtual obstacle port (10,20)", "virtual_obstacle"),
+    ("FORM scale=0.60 t=12.0", "formation_shape"),
+    ("FORM column t=13.0", "formation_shape"),
     ("Failsafe: no simulator state for 2 s: neutral controls", "failsafe"),
     ("GCS FAILSAFE", "failsafe"),
     ("Armed", "statustext"),
 ])
 def test_statustext_kinds(text, kind):
     assert statustext_event(text)[0] == kind
+
+
+def test_a_form_event_carries_the_shape_and_its_scale():
+    assert statustext_event("FORM scale=0.60 t=12.0")[1] == {"shape": "scaled", "scale": 0.6}
+    assert statustext_event("FORM V t=14.0")[1] == {"shape": "V", "scale": 1.0}
 
 
 def test_collision_lines_of_the_simulator_become_events():

@@ -30,9 +30,10 @@ ONLINE = "online"
 OFFLINE = "offline"
 
 EVENT_KINDS = ("mission_accepted", "waypoint_reached", "avoidance_entered", "avoidance_left",
-               "virtual_obstacle", "failsafe", "collision", "statustext", "bridge_dropped")
+               "virtual_obstacle", "formation_shape", "failsafe", "collision", "statustext", "bridge_dropped")
 #: The formation events published under their own kind (its value); the rest are "statustext".
-_FORMATION_KINDS = frozenset({EventKind.AVOIDANCE_ENTERED, EventKind.AVOIDANCE_LEFT, EventKind.VIRTUAL_OBSTACLE})
+_FORMATION_KINDS = frozenset({EventKind.AVOIDANCE_ENTERED, EventKind.AVOIDANCE_LEFT, EventKind.VIRTUAL_OBSTACLE,
+                              EventKind.FORMATION_SHAPE})
 
 @dataclass(frozen=True, kw_only=True)
 class Topics:
@@ -127,6 +128,8 @@ def statustext_event(text: str) -> tuple[str, dict[str, Any]]:
         extra: dict[str, Any] = {}
         if formation.xy_m is not None:
             extra["xy_m"] = list(formation.xy_m)
+        if formation.shape is not None:  # the leader's FORM events: "V", "scaled" or "column", its scale
+            extra.update(shape=formation.shape, scale=formation.scale)
         return formation.kind.value, extra
     lowered = text.strip().lower()
     if lowered.startswith("mission accepted"):
