@@ -73,13 +73,29 @@ def ports_free(ports: FleetPorts, *, sysids: range = range(1, 61)) -> bool:
     return not busy_ports(ports, sysids=sysids)
 
 
+def ephemeral_port_low(path: str = "/proc/sys/net/ipv4/ip_local_port_range") -> int:
+    """The lowest port the kernel hands out to sockets bound to port 0 (the first number of Linux's
+    ``ip_local_port_range``; 32768, the kernel's and IANA's usual floor, where it cannot be read)."""
+    try:
+        with open(path, encoding="ascii") as f:
+            return int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
 def free_fleet_ports(*, sysids: range = range(1, 61), attempts: int = 200) -> FleetPorts:
-    """A ``FleetPorts`` at a random base (a multiple of 100 in 10 000-40 000, so every port stays
-    below 55 300) whose ports are all free now; random so that fleets started at the same time by
-    different programs rarely pick the same base. Raises ``RuntimeError`` if none is found."""
+    """A ``FleetPorts`` at a random base (a multiple of 100 from 1000 up) whose ports are all free
+    now and all below the kernel's ephemeral range (:func:`ephemeral_port_low`): a port in that
+    range that is free when checked can be taken a moment later by any socket the system binds to
+    port 0 (the fleet's own clients among them), and the vessel that wanted it would not start.
+    Random so that fleets started at the same time by different programs rarely pick the same
+    base. Raises ``RuntimeError`` if none is found."""
     rng = random.Random()
+    top = ephemeral_port_low() - (VESSEL_PEER_PORT_BASE + max(sysids, default=0) + 1)
+    if top < 1000:
+        raise RuntimeError(f"no port base keeps the fleet's ports below the ephemeral range ({top + 1000})")
     for _ in range(attempts):
-        ports = FleetPorts(port_base=rng.randrange(10_000, 40_000, 100))
+        ports = FleetPorts(port_base=rng.randrange(1000, top + 1, 100))
         if ports_free(ports, sysids=sysids):
             return ports
     raise RuntimeError("no free range of UDP ports on loopback")

@@ -7,7 +7,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -28,35 +27,11 @@ RUN_TIMEOUT_S = 900.0  # one scenario's wall time at the most, on a loaded machi
 STOP_WAIT_S = 30.0
 
 
-def _ports_free(ports: FleetPorts, sysids: range) -> bool:
-    wanted = [ports.gcs_output, ports.sim_hil] + [ports.vessel_gcs(s) for s in sysids]
-    wanted += [ports.vessel_peer(s) for s in sysids]
-    socks = []
-    try:
-        for port in wanted:
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            socks.append(s)
-            s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        for s in socks:
-            s.close()
-
-
 @pytest.fixture
 def fleet_ports() -> FleetPorts:
-    """A ``FleetPorts`` whose every port (sysids 1-60) is free on loopback now."""
-    import random
-
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(10_000, 40_000, 100)  # keeps 14500+base..15255+base below 55_300
-        ports = FleetPorts(port_base=base)
-        if _ports_free(ports, range(1, 61)):
-            return ports
-    raise RuntimeError("no free range of UDP ports on loopback")
+    """A ``FleetPorts`` whose every port (sysids 1-60) is free on loopback now (below the
+    ephemeral range: :func:`autopilot.ports.free_fleet_ports`)."""
+    return free_fleet_ports(sysids=range(1, 61))
 
 
 @pytest.fixture

@@ -270,3 +270,15 @@ def test_send_args_together_sends_what_send_together_sends():
     assert [m.to_dict() for m in got[:2]] == [m.to_dict() for m in got[2:]]
     assert [m.get_seq() for m in got] == [0, 1, 2, 3]
     assert (stats.datagrams_out, stats.messages_out) == (2, 4)
+
+
+def test_a_free_fleet_keeps_its_ports_below_the_kernels_ephemeral_range(tmp_path):
+    from autopilot.ports import ephemeral_port_low, free_fleet_ports
+
+    top = ephemeral_port_low()
+    for _ in range(20):
+        ports = free_fleet_ports(sysids=range(1, 61))
+        assert 14_500 + 1000 <= ports.sim_hil and ports.vessel_peer(60) < top
+    (tmp_path / "range").write_text("40000\t60999\n")
+    assert ephemeral_port_low(str(tmp_path / "range")) == 40000
+    assert ephemeral_port_low(str(tmp_path / "missing")) == 32768
