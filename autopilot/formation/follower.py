@@ -60,7 +60,7 @@ from autopilot.formation.consensus import (
 )
 from autopilot.formation.events import FormationChoice, FormationEvent, FormationSource
 from autopilot.formation.shape_track import ShapeTrack
-from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, least_slot_separation_m,
+from autopilot.formation.slots import (FormationShape, column_at_first_rank_fwd_stbd_m, least_slot_separation_m,
                                        shaped_slot_fwd_stbd_m, shaped_slot_velocity_xy_mps, slot_offset_xy_m)
 from autopilot.formation.water_guide import WaterGuide
 from autopilot.geo import wrap_pi
@@ -125,6 +125,7 @@ class Follower:
     #: the chart (None or no land: open water, nothing for the water guide to do)
     chart: Chart | None = None
     _water: WaterGuide | None = None
+    _v_separation_m: float = field(init=False)
     _gains: FormationGains = field(init=False)
     _apf: ApfParams = field(init=False)
     _peer: PeerRepulsionParams = field(init=False)
@@ -136,8 +137,9 @@ class Follower:
         if self.sysid not in self.slots_fwd_stbd_m:
             raise ValueError(f"follower {self.sysid} has no slot")
         if self.column_slots_fwd_stbd_m is None:
-            spacing = min(math.hypot(*v) for v in self.slots_fwd_stbd_m.values())
-            self.column_slots_fwd_stbd_m = column_slots_fwd_stbd_m(self.slots_fwd_stbd_m, spacing_m=spacing)
+            self.column_slots_fwd_stbd_m = column_at_first_rank_fwd_stbd_m(self.slots_fwd_stbd_m)
+        # the open-water V's least slot separation, m: what a shape's is compared with
+        self._v_separation_m = least_slot_separation_m(self.slots_fwd_stbd_m.values())
         if self.chart is not None and self.chart.land.any():
             self._water = WaterGuide(chart=self.chart, land_safe_m=self.params["FORM_LAND_SAFE"])
         self.set_params(self.params)
@@ -281,7 +283,7 @@ class Follower:
         if shape.scale >= 1.0 and shape.column <= 0.0:
             return self._peer
         ratio = min(1.0, least_slot_separation_m(self.shaped_slot_fwd_stbd_m(s, shape) for s in self.slots_fwd_stbd_m)
-                    / least_slot_separation_m(self.slots_fwd_stbd_m.values()))
+                    / self._v_separation_m)
         ratio = max(ratio, MIN_PEER_RATIO)
         return replace(self._peer, influence_m=ratio * self._peer.influence_m,
                        safety_distance_m=ratio * self._peer.safety_distance_m)

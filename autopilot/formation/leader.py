@@ -42,7 +42,7 @@ from autopilot.formation.consensus import leader_pace_factor
 from autopilot.formation.events import FormationShapeChanged, MarkedObstacle
 from autopilot.formation.shape_schedule import ShapeParams, ShapeSchedule
 from autopilot.state import NavState
-from autopilot.formation.slots import (FormationShape, column_slots_fwd_stbd_m, shaped_slot_fwd_stbd_m,
+from autopilot.formation.slots import (FormationShape, column_at_first_rank_fwd_stbd_m, shaped_slot_fwd_stbd_m,
                                        slot_offset_xy_m)
 from autopilot.formation.lookout import CLUSTER_LINK_M, Obstacles, SensedObject, charted, sensed_objects
 from autopilot.scenario import ParamValues
@@ -90,8 +90,7 @@ class Leader:
 
     def __post_init__(self) -> None:
         if self.column_slots_fwd_stbd_m is None:
-            spacing = min((math.hypot(*v) for v in self.slots_fwd_stbd_m.values()), default=0.0)
-            self.column_slots_fwd_stbd_m = column_slots_fwd_stbd_m(self.slots_fwd_stbd_m, spacing_m=spacing)
+            self.column_slots_fwd_stbd_m = column_at_first_rank_fwd_stbd_m(self.slots_fwd_stbd_m)
         # the scenario's chart: found objects come as discs of their own extent (not RPL_MARGIN's)
         self.schedule = ShapeSchedule(chart=self.chart, v_slots_fwd_stbd_m=self.slots_fwd_stbd_m,
                                       column_slots_fwd_stbd_m=self.column_slots_fwd_stbd_m,

@@ -16,7 +16,7 @@ Local frame: x east, y north, metres; courses in radians clockwise from north.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,6 +113,15 @@ def column_slots_fwd_stbd_m(follower_sysids: Iterable[int], *, spacing_m: float)
     """The column (line ahead): the followers astern of the leader in sysid order, ``spacing_m``
     apart, in the leader's wake: sysid -> (forward_m, starboard_m) = (-k * spacing_m, 0), k = 1, 2..."""
     return {sysid: (-(k + 1) * spacing_m, 0.0) for k, sysid in enumerate(sorted(follower_sysids))}
+
+
+def column_at_first_rank_fwd_stbd_m(slots_fwd_stbd_m: Mapping[int, tuple[float, float]]
+                                    ) -> dict[int, tuple[float, float]]:
+    """The column of these followers spaced as the formation's nearest slot is from the leader (a
+    V's first rank: its ``spacing_m``), for a leader or follower built without the scenario's
+    column (:func:`column_slots_fwd_stbd_m`)."""
+    spacing = min((math.hypot(*v) for v in slots_fwd_stbd_m.values()), default=0.0)
+    return column_slots_fwd_stbd_m(slots_fwd_stbd_m, spacing_m=spacing)
 
 
 def shaped_slot_fwd_stbd_m(v_slot_fwd_stbd_m: tuple[float, float], column_slot_fwd_stbd_m: tuple[float, float],
